@@ -1,0 +1,1 @@
+"""The onboard companion computer: MAVLink client, video, active perception."""

@@ -1,0 +1,1 @@
+"""Scripted missions: schema, validation, runner."""

@@ -1,0 +1,1 @@
+"""Detectors, datasets, confidence manifolds and navigation networks."""
