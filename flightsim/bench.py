@@ -8,6 +8,7 @@ and nothing else, measured in the same run; ``ratio = rtf / raw_jsbsim_rtf``.
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 
@@ -56,28 +57,31 @@ def _square_mission(sim: Simulation, seconds: float) -> None:
 
 
 def bench_sim(seconds: float = 120.0, physics_hz: int = 500, repeats: int = 3) -> dict:
-    """Measure the sim's real-time factor against bare JSBSim, best of ``repeats``."""
+    """Measure the sim's real-time factor against bare JSBSim.
+
+    The two are interleaved ``repeats`` times and each keeps its best run (the
+    one least disturbed by the rest of the machine); ``ratio`` is best / best.
+    """
     config = VehicleConfig(physics_hz=physics_hz)
-    best = None
+    rtfs, raws, walls = [], [], []
     for _ in range(repeats):
         sim = Simulation(config)
         t0 = time.perf_counter()
         _square_mission(sim, seconds)
-        wall = time.perf_counter() - t0
-        raw = raw_jsbsim_rtf(physics_hz, int(seconds * physics_hz))
-        rtf = sim.time_s / wall
-        if best is None or rtf / raw > best["ratio"]:
-            best = {"rtf": rtf, "raw_jsbsim_rtf": raw, "ratio": rtf / raw, "wall_s": wall}
+        walls.append(time.perf_counter() - t0)
+        rtfs.append(sim.time_s / walls[-1])
+        raws.append(raw_jsbsim_rtf(physics_hz, int(seconds * physics_hz)))
+    rtf, raw = max(rtfs), max(raws)
     return {
         "bench": "sim",
         "physics_hz": physics_hz,
         "sim_s": seconds,
-        "wall_s": round(best["wall_s"], 3),
-        "rtf": round(best["rtf"], 1),
-        "raw_jsbsim_rtf": round(best["raw_jsbsim_rtf"], 1),
-        "ratio": round(best["ratio"], 3),
+        "wall_s": round(min(walls), 3),
+        "rtf": round(rtf, 1),
+        "raw_jsbsim_rtf": round(raw, 1),
+        "ratio": round(rtf / raw, 3),
         "repeats": repeats,
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "python": platform.python_version(),
         "jsbsim": jsbsim.__version__,
     }

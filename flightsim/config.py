@@ -26,7 +26,10 @@ class HomeConfig(StrictModel):
 
 
 class WindConfig(StrictModel):
-    """Steady wind plus JSBSim's MIL-F-8785C (Dryden) turbulence."""
+    """Steady wind plus JSBSim's MIL-F-8785C (Dryden) turbulence.
+
+    ``velocity_ned_m_s`` is the air's velocity (where it blows *to*), NED.
+    """
 
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: Literal["none", "light", "moderate", "severe"] = "none"
@@ -67,9 +70,9 @@ class GainsConfig(StrictModel):
     att_pitch_p: float = Field(6.5, ge=0, description="MC_PITCH_P")
     att_yaw_p: float = Field(2.8, ge=0, description="MC_YAW_P")
     att_yaw_weight: float = Field(0.4, gt=0, le=1, description="MC_YAW_WEIGHT")
-    rate_rp_p: float = Field(14.0, ge=0)
+    rate_rp_p: float = Field(25.0, ge=0)
     rate_rp_i: float = Field(8.0, ge=0)
-    rate_rp_d: float = Field(0.12, ge=0)
+    rate_rp_d: float = Field(0.3, ge=0)
     rate_yaw_p: float = Field(8.0, ge=0)
     rate_yaw_i: float = Field(4.0, ge=0)
 

@@ -22,11 +22,13 @@ from .config import GainsConfig, LimitsConfig
 from .fdm import MOTOR_ARM_M
 from .frames import GRAVITY_M_S2, Quat, Vec3, quat_from_matrix, quat_to_matrix, wrap_pi
 
-# Thrust curve of one E305 + 9450 set, measured on the JSBSim model by
-# tests/test_fdm.py::test_thrust_curve_matches_model (static, sea level):
-# thrust = MAX_THRUST * ((1 - k) * esc + k * esc^2)  -- PX4's THR_MDL_FAC model.
-MOTOR_MAX_THRUST_N = 13.3
-THRUST_MODEL_FACTOR = 0.55
+# Static thrust curve of one E305 + 9450 set on the JSBSim model, fitted to
+# thrust measured on the ground at ESC 0.1-0.4 and in hover (a quadratic with
+# the droop of a BLDC motor's winding resistance): thrust = C2 e^2 + C3 e^3 (N).
+# tests/test_fdm.py::test_thrust_curve_matches_model re-measures it.
+THRUST_C2 = 25.53
+THRUST_C3 = -11.97
+MOTOR_MAX_THRUST_N = THRUST_C2 + THRUST_C3
 # Propeller torque per thrust, m: C_P * D / (2 pi C_T) at J = 0 (engine/DJI_9450.xml).
 YAW_TORQUE_PER_THRUST_M = 0.0666 * (9.4 * 0.0254) / (2.0 * math.pi * 0.1288)
 INERTIA_KG_M2 = (0.0190, 0.0190, 0.0252)  # aircraft/F450/Mass.xml
@@ -90,24 +92,51 @@ class Setpoint:
         return cls(vel_ned_m_s=(vn, ve, vd), yaw_rad=yaw_rad, yaw_rate_rad_s=yaw_rate_rad_s)
 
 
-_K1 = 1.0 - THRUST_MODEL_FACTOR
-_K1SQ = _K1 * _K1
-_K4 = 4.0 * THRUST_MODEL_FACTOR / MOTOR_MAX_THRUST_N
-_K2INV = 1.0 / (2.0 * THRUST_MODEL_FACTOR)
+def esc_to_thrust(esc: float) -> float:
+    """Static thrust (N) of one motor at normalised ESC command ``esc``."""
+    return esc * esc * (THRUST_C2 + THRUST_C3 * esc)
+
+
+def _inverse_table(n: int) -> list[float]:
+    """ESC command at thrust ``(i / (n - 1))^2 * MOTOR_MAX_THRUST_N``, by bisection.
+
+    Indexed by the square root of thrust, in which the ESC command is nearly
+    linear, so linear interpolation is accurate down to zero thrust.
+    """
+    out = []
+    for i in range(n):
+        target = MOTOR_MAX_THRUST_N * (i / (n - 1)) ** 2
+        lo, hi = 0.0, 1.0
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if esc_to_thrust(mid) < target:
+                lo = mid
+            else:
+                hi = mid
+        out.append(0.5 * (lo + hi))
+    out.append(1.0)  # guard for interpolation at the top end
+    return out
+
+
+_INV_N = 512
+_INV_TABLE = _inverse_table(_INV_N)
+_INV_SCALE = 1.0 / MOTOR_MAX_THRUST_N
 
 
 def thrust_to_esc(thrust_n: float, _sqrt=math.sqrt) -> float:
-    """Invert the motor thrust curve: per-motor thrust (N) → ESC command [0, 1]."""
+    """Invert the thrust curve: per-motor thrust (N) → ESC command in [0, 1].
+
+    Linear interpolation in a 512-entry table over sqrt(thrust); the error is
+    below 1e-5 in ESC units (tests/test_control.py checks it).
+    """
     if thrust_n <= 0.0:
         return 0.0
     if thrust_n >= MOTOR_MAX_THRUST_N:
         return 1.0
-    return (_sqrt(_K1SQ + _K4 * thrust_n) - _K1) * _K2INV
-
-
-def esc_to_thrust(esc: float) -> float:
-    k = THRUST_MODEL_FACTOR
-    return MOTOR_MAX_THRUST_N * ((1.0 - k) * esc + k * esc * esc)
+    x = _sqrt(thrust_n * _INV_SCALE) * (_INV_N - 1)
+    i = int(x)
+    e0 = _INV_TABLE[i]
+    return e0 + (x - i) * (_INV_TABLE[i + 1] - e0)
 
 
 class Mixer:

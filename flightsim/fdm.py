@@ -58,19 +58,24 @@ _TURBULENCE_SEVERITY = {"none": 0, "light": 1, "moderate": 3, "severe": 5}
 
 @contextlib.contextmanager
 def _quiet_stdout():
-    """JSBSim's C++ core prints to fd 1 while loading; keep our stdout clean."""
+    """JSBSim's C++ core prints to fds 1 and 2 while loading (version notices,
+    "Failed to tie property" for the sensors the shipped F450 references but
+    does not ship); keep our output clean."""
+    saved = []
     try:
-        fd = os.dup(1)
-    except OSError:  # no stdout at all
-        yield
-        return
-    try:
+        for fd in (1, 2):
+            try:
+                saved.append((fd, os.dup(fd)))
+            except OSError:  # no such stream
+                continue
         with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
+            for fd, _ in saved:
+                os.dup2(null.fileno(), fd)
             yield
     finally:
-        os.dup2(fd, 1)
-        os.close(fd)
+        for fd, copy in saved:
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,10 +166,10 @@ class F450:
         for key in ("ic/u-fps", "ic/v-fps", "ic/w-fps", "ic/p-rad_sec", "ic/q-rad_sec",
                     "ic/r-rad_sec", "ic/phi-deg", "ic/theta-deg"):
             fdm[key] = 0.0
-        self._apply_wind()
         with _quiet_stdout():
             if not fdm.run_ic():
                 raise RuntimeError("JSBSim rejected the initial conditions")
+        self._apply_wind()  # after run_ic, which clears the atmosphere's wind
         self.set_motors(0.0, 0.0, 0.0, 0.0)
 
     def _apply_wind(self) -> None:
