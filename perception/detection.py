@@ -1,0 +1,128 @@
+"""The detector interface: every detector Vantage can use speaks this.
+
+``detect(image) -> list[Detection]`` takes one ``H×W×3 uint8`` RGB image and
+returns detections with ``label`` (a class name the detector states in
+``classes``), ``score`` in [0, 1] (calibrated where a calibration is attached:
+the rest of Vantage thresholds it at 0.9) and ``box_xyxy`` in pixels,
+``0 <= x1 < x2 <= W``, ``0 <= y1 < y2 <= H``.
+
+Implementations register by name (:func:`register`) and are built with
+:func:`create`::
+
+    det = create("ssd-vgg", checkpoint="models/ssd_vgg.pt")
+    dets = det.detect(image)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class DetectorError(ValueError):
+    """A detector could not be built or loaded (bad checkpoint, bad config)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    label: str
+    score: float
+    box_xyxy: tuple[float, float, float, float]
+
+    @property
+    def area(self) -> float:
+        x1, y1, x2, y2 = self.box_xyxy
+        return max(0.0, x2 - x1) * max(0.0, y2 - y1)
+
+
+def validate_image(image, expected_hw: tuple[int, int] | None = None) -> np.ndarray:
+    """Check an RGB image is ``H×W×3 uint8`` (and of ``expected_hw`` if given)."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must be H×W×3 RGB, got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8, got {image.dtype}")
+    if expected_hw is not None and image.shape[:2] != tuple(expected_hw):
+        raise ValueError(f"image must be {expected_hw[0]}×{expected_hw[1]} (H×W), "
+                         f"got {image.shape[0]}×{image.shape[1]}")
+    return image
+
+
+class Detector:
+    """Base class. Subclasses set ``name`` and ``classes`` and implement
+    :meth:`detect_batch`; :meth:`detect` is one image of a batch."""
+
+    name: str = "detector"
+    classes: tuple[str, ...] = ()
+    #: maps a raw score to a calibrated one (see perception.calibration)
+    calibration = None
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        return self.detect_batch([image])[0]
+
+    def detect_batch(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
+        raise NotImplementedError
+
+    def _calibrated(self, dets: list[Detection]) -> list[Detection]:
+        if self.calibration is None or not dets:
+            return dets
+        scores = self.calibration(np.array([d.score for d in dets], dtype=np.float64))
+        return [Detection(d.label, float(s), d.box_xyxy) for d, s in zip(dets, scores, strict=True)]
+
+    def confidence(self, image: np.ndarray, label: str) -> float:
+        """Run-time confidence of the object of interest (DESIGN.md): the highest
+        score among detections of ``label``, 0 if none."""
+        if label not in self.classes:
+            raise ValueError(f"{self.name} does not detect {label!r}; it detects {self.classes}")
+        return max((d.score for d in self.detect(image) if d.label == label), default=0.0)
+
+
+_REGISTRY: dict[str, Callable[..., Detector]] = {}
+
+
+def register(name: str):
+    """Class decorator: make a detector constructible by ``create(name, ...)``."""
+
+    def deco(factory):
+        _REGISTRY[name] = factory
+        factory.name = name
+        return factory
+
+    return deco
+
+
+def available() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def create(name: str, **kwargs) -> Detector:
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise DetectorError(f"unknown detector {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name](**kwargs)
+
+
+def _load_builtin() -> None:
+    # imported here so that importing the interface does not import torch/cv2
+    from . import hog, onnx_detector, ssd_vgg  # noqa: F401
+
+
+def box_iou(a: Sequence[float], b: Sequence[float]) -> float:
+    """IoU of two ``xyxy`` boxes."""
+    ix1, iy1 = max(a[0], b[0]), max(a[1], b[1])
+    ix2, iy2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, ix2 - ix1) * max(0.0, iy2 - iy1)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def ground_truth_confidence(dets: Sequence[Detection], label: str,
+                            true_box: Sequence[float], iou_min: float = 0.5) -> float:
+    """Confidence where ground truth exists (DESIGN.md): the highest score among
+    detections of ``label`` whose box has IoU >= 0.5 with the true box, else 0."""
+    return max((d.score for d in dets if d.label == label and box_iou(d.box_xyxy, true_box)
+                >= iou_min), default=0.0)

@@ -1,0 +1,177 @@
+"""``onnx``: any user-supplied ONNX detector through onnxruntime.
+
+An adapter config (YAML, :class:`ONNXAdapter`) says how to feed the model and
+read its outputs::
+
+    model: models/my_detector.onnx
+    classes: [car, person]          # label index i -> classes[i - label_offset]
+    input: {name: images, layout: CHW, height: 240, width: 420, scale: 0.00392157}
+    outputs: {boxes: boxes, scores: scores, labels: labels, box_format: xyxy,
+              normalized: false, label_offset: 1}
+
+:func:`export_ssd_vgg` writes our own ``ssd-vgg`` in that form, with its
+adapter file beside it (tests check onnxruntime against PyTorch).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from vantage.configfile import StrictModel, load_yaml
+
+from .detection import Detection, Detector, DetectorError, register, validate_image
+
+
+class InputSpec(StrictModel):
+    name: str | None = None  # default: the model's first input
+    layout: Literal["CHW", "NCHW", "HWC", "NHWC"] = "NCHW"
+    height: int = Field(240, gt=0, le=4096)
+    width: int = Field(420, gt=0, le=4096)
+    scale: float = Field(1.0 / 255.0, gt=0)
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    bgr: bool = False
+
+
+class OutputSpec(StrictModel):
+    boxes: str = "boxes"
+    scores: str = "scores"
+    labels: str | None = "labels"  # None: single-class model
+    box_format: Literal["xyxy", "xywh", "cxcywh"] = "xyxy"
+    normalized: bool = False
+    label_offset: int = Field(1, ge=0, description="index of classes[0] in the model's labels")
+
+
+class ONNXAdapter(StrictModel):
+    model: str
+    classes: tuple[str, ...] = Field(min_length=1)
+    input: InputSpec = InputSpec()
+    outputs: OutputSpec = OutputSpec()
+    score_thresh: float = Field(0.05, ge=0, le=1)
+    calibration: dict | None = Field(None, description="perception.calibration to_dict()")
+
+
+@register("onnx")
+class ONNXDetector(Detector):
+    """``ONNXDetector(adapter="adapter.yaml")`` or ``ONNXDetector(adapter=ONNXAdapter(...))``."""
+
+    def __init__(self, adapter: str | Path | ONNXAdapter, threads: int = 2):
+        import onnxruntime as ort
+
+        base = Path(".")
+        if not isinstance(adapter, ONNXAdapter):
+            base = Path(adapter).parent
+            adapter = load_yaml(ONNXAdapter, adapter)
+        self.adapter = adapter
+        model_path = Path(adapter.model)
+        if not model_path.is_absolute():
+            model_path = base / model_path
+        if not model_path.is_file():
+            raise DetectorError(f"{model_path}: no such ONNX model")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(model_path), opts,
+                                                providers=ort.get_available_providers())
+        except Exception as err:
+            raise DetectorError(f"{model_path}: onnxruntime cannot load it "
+                                f"({str(err).splitlines()[0][:160]})") from None
+        names = {o.name for o in self.session.get_outputs()}
+        out = adapter.outputs
+        for want in (out.boxes, out.scores, out.labels):
+            if want is not None and want not in names:
+                raise DetectorError(f"{model_path}: no output {want!r}; outputs are "
+                                    f"{sorted(names)}")
+        self.input_name = adapter.input.name or self.session.get_inputs()[0].name
+        self.classes = tuple(adapter.classes)
+        if adapter.calibration:
+            from .calibration import calibration_from_dict
+
+            try:
+                self.calibration = calibration_from_dict(adapter.calibration)
+            except (KeyError, TypeError, ValueError) as err:
+                raise DetectorError(f"adapter calibration: {err}") from None
+
+    def _prepare(self, image: np.ndarray) -> np.ndarray:
+        spec = self.adapter.input
+        validate_image(image, (spec.height, spec.width))
+        x = image[..., ::-1] if spec.bgr else image
+        x = x.astype(np.float32) * spec.scale
+        x = (x - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)
+        if spec.layout in ("CHW", "NCHW"):
+            x = x.transpose(2, 0, 1)
+        if spec.layout.startswith("N"):
+            x = x[None]
+        return np.ascontiguousarray(x)
+
+    def detect_batch(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
+        return [self._detect_one(im) for im in images]
+
+    def _detect_one(self, image: np.ndarray) -> list[Detection]:
+        a = self.adapter
+        out = a.outputs
+        wanted = [out.boxes, out.scores] + ([out.labels] if out.labels else [])
+        res = self.session.run(wanted, {self.input_name: self._prepare(image)})
+        boxes = np.asarray(res[0], dtype=np.float64).reshape(-1, 4)
+        scores = np.asarray(res[1], dtype=np.float64).reshape(-1)
+        labels = (np.asarray(res[2]).reshape(-1).astype(int) if out.labels
+                  else np.full(len(scores), out.label_offset))
+        if out.box_format == "xywh":
+            boxes[:, 2:] += boxes[:, :2]
+        elif out.box_format == "cxcywh":
+            c, wh = boxes[:, :2].copy(), boxes[:, 2:].copy()
+            boxes[:, :2], boxes[:, 2:] = c - wh / 2, c + wh / 2
+        h, w = image.shape[:2]
+        if out.normalized:
+            boxes *= np.array([w, h, w, h], dtype=np.float64)
+        dets = []
+        for b, s, lab in zip(boxes, scores, labels, strict=True):
+            k = lab - out.label_offset
+            if s < a.score_thresh or not (0 <= k < len(self.classes)):
+                continue
+            box = (max(0.0, b[0]), max(0.0, b[1]), min(float(w), b[2]), min(float(h), b[3]))
+            if box[2] > box[0] and box[3] > box[1]:
+                dets.append(Detection(self.classes[k], float(s), box))
+        return self._calibrated(dets)
+
+
+def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
+    """Export a trained ``ssd-vgg`` checkpoint to ONNX plus ``<out>.yaml`` adapter."""
+    import io
+
+    import torch
+    import yaml
+
+    from vantage.artifacts import write_bytes_atomic, write_text_atomic
+
+    from .ssd_vgg import load_checkpoint
+
+    model, config, meta = load_checkpoint(checkpoint)
+    h, w = config.image_hw
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        # the tracer warns that anchors become constants: right for a fixed input size
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model, ([torch.rand(3, h, w)],), buf, opset_version=17,
+                          input_names=["images"], output_names=["boxes", "scores", "labels"],
+                          dynamo=False)
+    out_path = write_bytes_atomic(out_path, buf.getvalue())
+    adapter = {
+        "model": out_path.name,
+        "classes": list(config.classes),
+        "input": {"name": "images", "layout": "CHW", "height": h, "width": w,
+                  "scale": 1.0 / 255.0},
+        "outputs": {"boxes": "boxes", "scores": "scores", "labels": "labels",
+                    "box_format": "xyxy", "normalized": False, "label_offset": 1},
+        "score_thresh": config.score_thresh,
+        "calibration": meta.get("calibration"),
+    }
+    write_text_atomic(out_path.with_suffix(".yaml"), yaml.safe_dump(adapter, sort_keys=False))
+    return out_path

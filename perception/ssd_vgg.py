@@ -1,0 +1,244 @@
+"""``ssd-vgg``: torchvision's SSD around a narrow VGG-style backbone.
+
+The paper's detector is SSD with a VGG feature extractor and auxiliary layers
+from conv6 on. We keep that shape — plain 3×3 conv/BN/ReLU blocks with max
+pooling (VGG), then ``conv6``/``conv7`` and SSD's auxiliary 1×1 → 3×3/2 layers
+for the coarser scales — but with a stride-2 stem and narrow widths so that
+it runs at ≥ 60 fps at the camera's 420×240 on two CPU threads. Losses
+(matching, hard-negative mining), anchors, NMS and post-processing are
+torchvision's.
+
+Feature maps (for 240×420 input): stride 8 (30×53), 16 (15×27), 32 (8×14),
+64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torchvision.models.detection.anchor_utils import DefaultBoxGenerator
+from torchvision.models.detection.ssd import SSD, SSDHead
+
+from .detection import Detection, Detector, DetectorError, register, validate_image
+
+CHECKPOINT_FORMAT = "vantage-ssd-vgg/1"
+
+
+@dataclass(frozen=True)
+class SSDVGGConfig:
+    """Architecture; saved in every checkpoint so it can be rebuilt exactly."""
+
+    classes: tuple[str, ...] = ("car", "person")
+    image_hw: tuple[int, int] = (240, 420)
+    widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
+    extra_width: int = 64
+    scales: tuple[float, ...] = (0.035, 0.08, 0.16, 0.32, 0.6, 0.9)
+    aspect_ratios: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3), (2, 3), (2,), (2,))
+    score_thresh: float = 0.05
+    nms_thresh: float = 0.45
+    detections_per_img: int = 50
+    topk_candidates: int = 200
+    # ImageNet-style normalisation; the values are ours, no pretrained weights
+    image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SSDVGGConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        for k in ("classes", "image_hw", "widths", "scales", "image_mean", "image_std"):
+            if k in known:
+                known[k] = tuple(known[k])
+        if "aspect_ratios" in known:
+            known["aspect_ratios"] = tuple(tuple(a) for a in known["aspect_ratios"])
+        return cls(**known)
+
+
+def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, stride=stride, padding=dilation, dilation=dilation,
+                      bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+
+
+class VGGBackbone(nn.Module):
+    """VGG-style feature extractor with SSD's conv6/7 and auxiliary layers.
+
+    ``forward(x: Tensor[N, 3, H, W]) -> OrderedDict`` of five feature maps.
+    """
+
+    def __init__(self, widths: Sequence[int], extra_width: int):
+        super().__init__()
+        w1, w2, w3, w4, w5 = widths
+        # stem: stride 2, then VGG blocks with pooling
+        self.block1 = nn.Sequential(*_conv(3, w1, stride=2), *_conv(w1, w1),
+                                    nn.MaxPool2d(2, ceil_mode=True))            # /4
+        self.block2 = nn.Sequential(*_conv(w1, w2), nn.MaxPool2d(2, ceil_mode=True),
+                                    *_conv(w2, w3), *_conv(w3, w3))            # /8
+        self.block3 = nn.Sequential(nn.MaxPool2d(2, ceil_mode=True), *_conv(w3, w4),
+                                    *_conv(w4, w4))                            # /16
+        # conv6 (dilated 3×3) and conv7 (1×1), as SSD's fc6/fc7 replacements
+        self.conv67 = nn.Sequential(*_conv(w4, w5, dilation=2),
+                                    nn.Conv2d(w5, w5, 1), nn.ReLU(inplace=True))
+        e = extra_width
+        self.extras = nn.ModuleList([
+            nn.Sequential(nn.Conv2d(w5, e // 2, 1), nn.ReLU(inplace=True),
+                          *_conv(e // 2, e, stride=2)),                        # /32
+            nn.Sequential(nn.Conv2d(e, e // 2, 1), nn.ReLU(inplace=True),
+                          *_conv(e // 2, e, stride=2)),                        # /64
+            nn.Sequential(nn.Conv2d(e, e // 2, 1), nn.ReLU(inplace=True),
+                          *_conv(e // 2, e, stride=2)),                        # /128
+        ])
+
+    def forward(self, x: torch.Tensor) -> OrderedDict:
+        x = self.block1(x)
+        f8 = self.block2(x)
+        x = self.conv67(self.block3(f8))
+        out = OrderedDict([("0", f8), ("1", x)])
+        for i, layer in enumerate(self.extras):
+            x = layer(x)
+            out[str(i + 2)] = x
+        return out
+
+
+def build_model(config: SSDVGGConfig) -> SSD:
+    backbone = VGGBackbone(config.widths, config.extra_width)
+    anchors = DefaultBoxGenerator([list(a) for a in config.aspect_ratios],
+                                  scales=list(config.scales))
+    w = config.widths
+    e = config.extra_width
+    in_channels = [w[2], w[4], e, e, e]
+    head = SSDHead(in_channels, anchors.num_anchors_per_location(), len(config.classes) + 1)
+    model = SSD(backbone, anchors, tuple(config.image_hw), len(config.classes) + 1,
+                image_mean=list(config.image_mean), image_std=list(config.image_std),
+                head=head, score_thresh=config.score_thresh, nms_thresh=config.nms_thresh,
+                detections_per_img=config.detections_per_img,
+                topk_candidates=config.topk_candidates)
+    return model
+
+
+def images_to_tensors(images: Sequence[np.ndarray], hw: tuple[int, int]) -> list[torch.Tensor]:
+    out = []
+    for im in images:
+        validate_image(im, hw)
+        out.append(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float() / 255.0)
+    return out
+
+
+# ------------------------------------------------------------------ checkpoints
+
+
+def save_checkpoint(path: str | Path, model: SSD, config: SSDVGGConfig, meta: dict,
+                    half: bool = True) -> Path:
+    """Write ``{format, config, meta, state_dict}`` atomically; fp16 weights by default."""
+    from vantage.artifacts import write_bytes_atomic
+
+    state = {k: (v.half() if half and v.is_floating_point() else v).cpu()
+             for k, v in model.state_dict().items()}
+    import io
+
+    buf = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(config), "meta": meta,
+                "state_dict": state}, buf)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict]:
+    """Load a checkpoint; any problem is one :class:`DetectorError` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise DetectorError(f"{path}: no such checkpoint")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds for a corrupt file
+        raise DetectorError(f"{path}: not a readable checkpoint ({type(err).__name__}: "
+                            f"{str(err).splitlines()[0][:120]})") from None
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise DetectorError(f"{path}: not an ssd-vgg checkpoint (format {got!r}, "
+                            f"expected {CHECKPOINT_FORMAT!r})")
+    try:
+        config = SSDVGGConfig.from_dict(blob["config"])
+        model = build_model(config)
+        state = {k: v.float() if v.is_floating_point() else v
+                 for k, v in blob["state_dict"].items()}
+        model.load_state_dict(state, strict=True)
+    except (KeyError, TypeError, RuntimeError) as err:
+        first = str(err).splitlines()[0][:160]
+        raise DetectorError(f"{path}: checkpoint does not match the ssd-vgg architecture "
+                            f"({first})") from None
+    model.eval()
+    return model, config, dict(blob.get("meta", {}))
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------ detector
+
+
+@register("ssd-vgg")
+class SSDVGGDetector(Detector):
+    """The shipped detector. ``SSDVGGDetector(checkpoint=path)`` or
+    ``SSDVGGDetector(model=..., config=...)`` for a model in memory.
+
+    Uses two CPU threads by default (``torch.set_num_threads``), or CUDA when
+    ``device="cuda"`` and one is present.
+    """
+
+    def __init__(self, checkpoint: str | Path | None = None, model: SSD | None = None,
+                 config: SSDVGGConfig | None = None, device: str | None = None,
+                 threads: int | None = 2, calibrate: bool = True):
+        if (checkpoint is None) == (model is None):
+            raise DetectorError("give exactly one of checkpoint= or model=")
+        self.meta: dict = {}
+        if checkpoint is not None:
+            model, config, self.meta = load_checkpoint(checkpoint)
+        self.config = config or SSDVGGConfig()
+        self.classes = tuple(self.config.classes)
+        if threads:
+            torch.set_num_threads(threads)
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.model = model.to(self.device).eval()
+        cal = self.meta.get("calibration")
+        if calibrate and cal:
+            from .calibration import calibration_from_dict
+
+            self.calibration = calibration_from_dict(cal)
+
+    @torch.inference_mode()
+    def detect_batch(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
+        if len(images) == 0:
+            return []
+        tensors = [t.to(self.device) for t in images_to_tensors(images, self.config.image_hw)]
+        outputs = self.model(tensors)
+        h, w = self.config.image_hw
+        results = []
+        for out in outputs:
+            # the transform's resize round trip can overshoot the border by ~1e-5 px
+            boxes = out["boxes"].cpu().numpy()
+            np.clip(boxes[:, 0::2], 0.0, w, out=boxes[:, 0::2])
+            np.clip(boxes[:, 1::2], 0.0, h, out=boxes[:, 1::2])
+            scores = out["scores"].cpu().numpy()
+            labels = out["labels"].cpu().numpy()
+            dets = [Detection(self.classes[int(lab) - 1], float(s),
+                              tuple(float(c) for c in b))  # type: ignore[arg-type]
+                    for b, s, lab in zip(boxes, scores, labels, strict=True)
+                    if b[2] > b[0] and b[3] > b[1]]
+            results.append(self._calibrated(dets))
+        return results
+
+    def describe(self) -> str:
+        return json.dumps({"detector": self.name, "classes": self.classes,
+                           "image_hw": self.config.image_hw, "meta": self.meta}, default=str)

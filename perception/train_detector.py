@@ -1,0 +1,210 @@
+"""``vantage train detector``: train ``ssd-vgg`` on a COCO dataset folder.
+
+torchvision's SSD losses (box matching, hard-negative mining 3:1, smooth-L1 +
+cross-entropy), photometric augmentation and horizontal flips, Adam with a
+cosine schedule. After every epoch the full training state is written
+atomically (``<out>.state.pt``: model, optimiser, epoch, RNG), so a killed run
+resumes where it stopped; at the end the model is evaluated on the val split
+(COCO mAP, binned), calibrated on it (temperature or isotonic, ECE before and
+after, reliability diagram), and saved as a small fp16 checkpoint whose
+metadata names the classes, input size, normalisation, metrics, calibration
+and the command that made it. A CSV log has one row per epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.configfile import StrictModel
+
+from .calibration import FITTERS, expected_calibration_error, reliability_diagram
+from .coco import CocoDetectionDataset
+from .evaluate_detector import evaluate, run_detector, score_correct_pairs
+from .ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
+
+
+class TrainConfig(StrictModel):
+    data: str = Field(description="dataset folder with train.json, val.json, images/")
+    out: str = "models/ssd_vgg.pt"
+    epochs: int = Field(30, ge=1, le=1000)
+    batch_size: int = Field(16, ge=1, le=256)
+    lr: float = Field(2e-3, gt=0, le=1)
+    weight_decay: float = Field(1e-4, ge=0)
+    seed: int = 0
+    widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
+    extra_width: int = 64
+    flip: bool = True
+    photometric: float = Field(0.3, ge=0, le=1, description="jitter strength")
+    calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
+    threads: int = Field(2, ge=1, le=64)
+    max_steps_per_epoch: int | None = Field(None, ge=1)
+
+
+def _augment(image: np.ndarray, boxes: np.ndarray, rng: random.Random, cfg: TrainConfig):
+    x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float() / 255.0
+    b = torch.from_numpy(boxes.copy())
+    if cfg.flip and rng.random() < 0.5:
+        w = x.shape[2]
+        x = x.flip(2)
+        if len(b):
+            b = torch.stack([w - b[:, 2], b[:, 1], w - b[:, 0], b[:, 3]], dim=1)
+    s = cfg.photometric
+    if s > 0:
+        gain = 1.0 + rng.uniform(-s, s)                 # brightness
+        contrast = 1.0 + rng.uniform(-s, s)
+        sat = 1.0 + rng.uniform(-s, s)
+        mean = x.mean()
+        x = (x - mean) * contrast + mean
+        gray = x.mean(0, keepdim=True)
+        x = (x - gray) * sat + gray
+        x = (x * gain).clamp(0.0, 1.0)
+    return x, b
+
+
+def _write_log(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    write_text_atomic(path, buf.getvalue())
+
+
+def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> dict:
+    """Train (resuming if a state file exists), evaluate, calibrate, save."""
+    from tqdm import tqdm
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    state_path = out.with_suffix(".state.pt")
+    log_path = out.with_suffix(".log.csv")
+    train_set = CocoDetectionDataset(cfg.data, "train")
+    val_set = CocoDetectionDataset(cfg.data, "val")
+    model_cfg = SSDVGGConfig(classes=train_set.classes, widths=tuple(cfg.widths),
+                             extra_width=cfg.extra_width)
+    torch.manual_seed(cfg.seed)
+    model = build_model(model_cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
+    if cfg.max_steps_per_epoch:
+        steps_per_epoch = min(steps_per_epoch, cfg.max_steps_per_epoch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, pct_start=0.1,
+                                                total_steps=cfg.epochs * steps_per_epoch)
+    start_epoch, log_rows = 0, []
+    if state_path.exists():
+        state = torch.load(state_path, map_location="cpu", weights_only=False)
+        if state.get("config") != cfg.model_dump(mode="json"):
+            raise ValueError(f"{state_path}: a training state for a different config exists; "
+                             "remove it or use the same config to resume")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start_epoch = state["epoch"]
+        log_rows = state["log"]
+        random.setstate(state["py_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        print(f"resuming from {state_path} after epoch {start_epoch}", file=sys.stderr)
+    rng = random.Random(cfg.seed * 1000 + start_epoch)
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        order = list(range(len(train_set)))
+        rng.shuffle(order)
+        t0 = time.perf_counter()
+        losses = []
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}",
+                   disable=not progress, unit="step")
+        for step in bar:
+            idx = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
+            images, targets = [], []
+            for i in idx:
+                im, t = train_set[i]
+                x, b = _augment(im, t["boxes"], rng, cfg)
+                images.append(x)
+                targets.append({"boxes": b, "labels": torch.from_numpy(t["labels"])})
+            loss_dict = model(images, targets)
+            loss = loss_dict["bbox_regression"] + loss_dict["classification"]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+        log_rows.append({"epoch": epoch + 1, "loss": float(np.mean(losses)),
+                         "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - t0})
+        buf = io.BytesIO()
+        torch.save({"config": cfg.model_dump(mode="json"), "model": model.state_dict(),
+                    "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                    "epoch": epoch + 1, "log": log_rows, "py_rng": random.getstate(),
+                    "torch_rng": torch.get_rng_state()}, buf)
+        write_bytes_atomic(state_path, buf.getvalue())
+        _write_log(log_path, log_rows)
+
+    # ---- evaluate, calibrate, save
+    model.eval()
+    raw = SSDVGGDetector(model=model, config=model_cfg, threads=cfg.threads, device="cpu")
+    dets = run_detector(raw, val_set, progress=progress)
+    metrics = evaluate(raw, val_set, detections=dets)
+    scores, correct = score_correct_pairs(val_set, dets)
+    meta: dict = {
+        "classes": list(model_cfg.classes), "input_hw": list(model_cfg.image_hw),
+        "normalisation": {"mean": list(model_cfg.image_mean), "std": list(model_cfg.image_std),
+                          "scale": "1/255, RGB"},
+        "train_config": cfg.model_dump(mode="json"), "metrics": metrics,
+        "command": command or " ".join(sys.argv), "log": log_rows,
+        "n_train_images": len(train_set), "n_val_images": len(val_set),
+    }
+    meta["ece_before"] = expected_calibration_error(scores, correct)
+    if cfg.calibration != "none" and len(scores) >= 2:
+        cal = FITTERS[cfg.calibration](scores, correct)
+        meta["calibration"] = cal.to_dict()
+        meta["ece_after"] = expected_calibration_error(cal(scores), correct)
+        reliability_diagram(scores, correct, out.with_suffix(".reliability.png"),
+                            title=f"ssd-vgg on val ({cfg.calibration})",
+                            calibrated_scores=cal(scores))
+    save_checkpoint(out, model, model_cfg, meta)
+    sidecar = {k: meta[k] for k in ("classes", "input_hw", "metrics", "command",
+                                    "ece_before") if k in meta}
+    sidecar.update({k: meta.get(k) for k in ("ece_after", "calibration", "train_config")})
+    write_text_atomic(out.with_suffix(".json"), json.dumps(sidecar, indent=2, default=str))
+    return sidecar
+
+
+def setup(parser: argparse.ArgumentParser):
+    parser.add_argument("what", choices=["detector"], help="what to train")
+    parser.add_argument("--data", required=True, help="COCO dataset folder")
+    parser.add_argument("--out", default="models/ssd_vgg.pt")
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
+                        default="isotonic")
+    parser.add_argument("--no-progress", action="store_true")
+
+    def run(args) -> int:
+        from vantage.configfile import validate_mapping
+
+        cfg = validate_mapping(TrainConfig, {
+            "data": args.data, "out": args.out, "epochs": args.epochs,
+            "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+            "calibration": args.calibration}, "command line")
+        result = train(cfg, progress=not args.no_progress, command="vantage " +
+                       " ".join(sys.argv[1:]))
+        print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")
+                          if k in result}, default=str))
+        return 0
+
+    return run

@@ -1,0 +1,197 @@
+"""Detector interface, ssd-vgg training/checkpoints/ONNX, calibration, HOG."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from perception import detection
+from perception.calibration import (
+    IsotonicCalibration,
+    TemperatureCalibration,
+    calibration_from_dict,
+    expected_calibration_error,
+    match_detections,
+)
+from perception.coco import CocoDetectionDataset, DatasetError, coco_dict, write_coco
+from perception.detection import Detection, DetectorError, ground_truth_confidence
+from perception.ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
+
+TINY = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
+
+
+def synthetic_dataset(root, n=12, seed=0):
+    """Red wide boxes ('car') and blue tall boxes ('person') on grey noise."""
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    (root / "images").mkdir(parents=True)
+    splits = {"train": ([], []), "val": ([], [])}
+    ann_id = 1
+    for i in range(n):
+        split = "val" if i % 4 == 3 else "train"
+        im = rng.integers(90, 140, size=(240, 420, 3), dtype=np.uint8)
+        images, anns = splits[split]
+        for _ in range(int(rng.integers(0, 3))):
+            cls = int(rng.integers(1, 3))
+            w, h = (80, 40) if cls == 1 else (24, 64)
+            x, y = int(rng.integers(0, 420 - w)), int(rng.integers(0, 240 - h))
+            im[y:y + h, x:x + w] = (220, 30, 30) if cls == 1 else (30, 30, 220)
+            anns.append({"id": ann_id, "image_id": i + 1, "category_id": cls,
+                         "bbox": [x, y, w, h], "area": w * h, "iscrowd": 0,
+                         "distance_m": float(rng.uniform(5, 55))})
+            ann_id += 1
+        name = f"{i:04d}.png"
+        Image.fromarray(im).save(root / "images" / name)
+        images.append({"id": i + 1, "file_name": name, "width": 420, "height": 240})
+    for split, (images, anns) in splits.items():
+        write_coco(root / f"{split}.json", coco_dict(("car", "person"), images, anns))
+    return root
+
+
+def test_registry_and_bad_inputs():
+    assert {"ssd-vgg", "hog-person", "onnx"} <= set(detection.available())
+    with pytest.raises(DetectorError, match="unknown detector"):
+        detection.create("yolo")
+    det = SSDVGGDetector(model=build_model(TINY).eval(), config=TINY)
+    for bad in (np.zeros((240, 420), np.uint8), np.zeros((240, 420, 3), np.float32),
+                np.zeros((100, 420, 3), np.uint8), [[1, 2, 3]]):
+        with pytest.raises(ValueError):
+            det.detect(bad)
+    out = det.detect(np.zeros((240, 420, 3), np.uint8))
+    assert isinstance(out, list)
+    for d in out:
+        x1, y1, x2, y2 = d.box_xyxy
+        assert 0 <= x1 < x2 <= 420 and 0 <= y1 < y2 <= 240 and 0 <= d.score <= 1
+    assert det.detect_batch([]) == []
+
+
+def test_ground_truth_confidence_rule():
+    dets = [Detection("car", 0.8, (0, 0, 10, 10)), Detection("car", 0.95, (50, 50, 60, 60)),
+            Detection("person", 0.99, (0, 0, 10, 10))]
+    assert ground_truth_confidence(dets, "car", (0, 0, 10, 11)) == 0.8
+    assert ground_truth_confidence(dets, "car", (100, 100, 110, 110)) == 0.0
+
+
+def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
+    from perception.train_detector import TrainConfig, train
+
+    data = synthetic_dataset(tmp_path / "data")
+    out = tmp_path / "model.pt"
+    cfg = TrainConfig(data=str(data), out=str(out), epochs=6, batch_size=3, lr=5e-3,
+                      widths=TINY.widths, extra_width=TINY.extra_width, calibration="isotonic")
+    result = train(cfg, progress=False, command="test")
+    log = result["train_config"]
+    assert log["epochs"] == 6
+    rows = json.loads(out.with_suffix(".json").read_text())
+    assert rows["classes"] == ["car", "person"] and "overall" in rows["metrics"]
+    meta_log = [r["loss"] for r in SSDVGGDetector(checkpoint=out).meta["log"]]
+    assert meta_log[-1] < meta_log[0] * 0.8  # it learns
+    det = SSDVGGDetector(checkpoint=out)
+    assert det.classes == ("car", "person") and det.calibration is not None
+    assert det.meta["command"] == "test" and "ece_before" in det.meta
+    assert out.with_suffix(".reliability.png").stat().st_size > 5000
+    # resume: a finished state resumes to nothing new and gives the same model
+    result2 = train(cfg, progress=False, command="test")
+    assert result2["metrics"] == result["metrics"]
+
+
+def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(DetectorError, match=r"bad\.pt: not a readable checkpoint"):
+        SSDVGGDetector(checkpoint=bad)
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something-else"}, other)
+    with pytest.raises(DetectorError, match="not an ssd-vgg checkpoint"):
+        SSDVGGDetector(checkpoint=other)
+    ok = tmp_path / "ok.pt"
+    save_checkpoint(ok, build_model(TINY), TINY, {})
+    blob = torch.load(ok, weights_only=True)
+    blob["config"]["widths"] = [16, 16, 16, 16, 16]
+    mismatched = tmp_path / "mismatch.pt"
+    torch.save(blob, mismatched)
+    with pytest.raises(DetectorError, match="does not match the ssd-vgg architecture"):
+        SSDVGGDetector(checkpoint=mismatched)
+    with pytest.raises(DetectorError, match="no such checkpoint"):
+        SSDVGGDetector(checkpoint=tmp_path / "missing.pt")
+
+
+def test_onnx_export_matches_pytorch(tmp_path):
+    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+
+    torch.manual_seed(0)
+    model = build_model(TINY)
+    ckpt = save_checkpoint(tmp_path / "m.pt", model, TINY, {}, half=False)
+    onnx_path = export_ssd_vgg(ckpt, tmp_path / "m.onnx")
+    torch_det = SSDVGGDetector(checkpoint=ckpt)
+    onnx_det = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8)
+    def key(d):  # an untrained model ties scores: order ties by box
+        return (d.label, round(d.score, 4), tuple(round(c, 1) for c in d.box_xyxy))
+
+    a, b = sorted(torch_det.detect(image), key=key), sorted(onnx_det.detect(image), key=key)
+    assert len(a) == len(b) > 0
+    for da, db in zip(a, b, strict=True):
+        assert da.label == db.label and abs(da.score - db.score) < 1e-4
+        assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2)
+
+
+def test_calibration_maths():
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.001, 0.999, 4000)
+    logit = np.log(s / (1 - s))
+    cases = [
+        # over-confident logits (the usual case for deep nets): temperature 2.5
+        (TemperatureCalibration.fit, rng.uniform(0, 1, 4000) < 1 / (1 + np.exp(-logit / 2.5))),
+        # any monotone distortion: isotonic
+        (IsotonicCalibration.fit, rng.uniform(0, 1, 4000) < s ** 3),
+    ]
+    for fit, y in cases:
+        before = expected_calibration_error(s, y)
+        cal = fit(s, y)
+        after = expected_calibration_error(cal(s), y)
+        assert after < before / 2 and after < 0.04, (fit, before, after)
+        assert calibration_from_dict(cal.to_dict())(np.array([0.5])) == \
+            pytest.approx(cal(np.array([0.5])))
+        assert np.all(np.diff(cal(np.linspace(0, 1, 50))) >= -1e-12)  # monotone
+    # perfectly calibrated scores have ~0 ECE; temperature stays ~1
+    y2 = rng.uniform(0, 1, 20000) < (s2 := rng.uniform(0, 1, 20000))
+    assert expected_calibration_error(s2, y2) < 0.02
+    assert TemperatureCalibration.fit(s2, y2).temperature == pytest.approx(1.0, abs=0.1)
+    assert TemperatureCalibration.fit(s, cases[0][1]).temperature == pytest.approx(2.5, rel=0.15)
+    with pytest.raises(ValueError):
+        TemperatureCalibration.fit([0.5], [True])
+    with pytest.raises(ValueError):
+        calibration_from_dict({"kind": "platt"})
+
+
+def test_match_detections_greedy_by_score():
+    truths = [("car", (0, 0, 10, 10))]
+    dets = [Detection("car", 0.6, (0, 0, 10, 10)), Detection("car", 0.9, (1, 0, 10, 10)),
+            Detection("person", 0.99, (0, 0, 10, 10))]
+    assert match_detections(dets, truths) == [False, True, False]
+
+
+def test_coco_validation_and_dataset(tmp_path):
+    data = synthetic_dataset(tmp_path / "d", n=4)
+    ds = CocoDetectionDataset(data, "train")
+    image, target = ds[0]
+    assert image.shape == (240, 420, 3) and image.dtype == np.uint8
+    assert target["boxes"].shape[1] == 4 and target["boxes"].dtype == np.float32
+    bad = coco_dict(("car",), [{"id": 1, "file_name": "a.png", "width": 10, "height": 10}],
+                    [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [5, 5, 10, 10],
+                      "area": 100, "iscrowd": 0}])
+    with pytest.raises(DatasetError, match="outside"):
+        write_coco(tmp_path / "bad.json", bad)
+    assert not (tmp_path / "bad.json").exists()
+
+
+def test_hog_person_detector_is_real_opencv():
+    det = detection.create("hog-person")
+    assert det.classes == ("person",)
+    assert det.detect(np.full((240, 420, 3), 120, np.uint8)) == []
+    with pytest.raises(ValueError):
+        detection.create("hog-person", upscale=10)
