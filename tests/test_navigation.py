@@ -1,0 +1,143 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from perception.episodes import Episode, improvement_rate, success_rate, summarize
+from perception.navigation import (
+    ClassificationPolicy,
+    DiscreteMoves,
+    MoveClassifier,
+    ProposalNet,
+    ProposalPolicy,
+    RandomPolicy,
+    StaticPolicy,
+)
+from perception.viewpoints import (
+    LabelNormalizer,
+    ViewpointGrid,
+    labels,
+    nearest_index,
+    trajectory,
+    wrap_angle,
+)
+
+GRID = ViewpointGrid(n_angles=36, n_radii=10, min_radius_m=5.0, max_radius_m=50.0)
+
+
+def test_paper_example_nearest_good_viewpoint_to_the_right():
+    """The paper's Fig. 4: nearest good viewpoint +0.40 rad away -> label +0.40 rad."""
+    grid = ViewpointGrid(n_angles=157, n_radii=1, min_radius_m=20.0, max_radius_m=20.0)
+    conf = np.full((157, 1), 0.3)
+    step = 2 * math.pi / 157
+    k = round(0.40 / step)  # ~0.40 rad clockwise from viewpoint 0
+    conf[k:k + 10, 0] = 0.95
+    lab = labels(conf, grid, 0.9)
+    assert lab.rotation_rad[0, 0] == pytest.approx(k * step)
+    assert lab.translation_m[0, 0] == 0.0
+    # on the other side, the nearest good one is to the left: negative
+    assert lab.rotation_rad[k + 14, 0] < 0
+    assert lab.stay[k + 3, 0] and lab.rotation_rad[k + 3, 0] == 0.0
+
+
+def test_labels_use_flight_distance_arc_plus_radial():
+    conf = np.zeros((GRID.n_angles, GRID.n_radii))
+    conf[:, 2] = 0.95          # a good ring at r = 15 m
+    conf[18, 9] = 0.99         # and one far point at r = 50 m, opposite side
+    lab = labels(conf, GRID, 0.9)
+    # from (0, 50 m) the ring at 15 m is 35 m away radially; the far point is a
+    # half circle at 50 m (157 m): approach wins
+    assert lab.translation_m[0, 9] == pytest.approx(-35.0)
+    assert lab.rotation_rad[0, 9] == 0.0
+    assert lab.stay[18, 9]
+    # nothing good: point at the best
+    lab = labels(np.where(conf > 0.9, 0.5, 0.1), GRID, 0.9)
+    assert not lab.reachable.any()
+    assert lab.rotation_rad[0, 9] == pytest.approx(0.0) and lab.translation_m[0, 9] == -35.0
+    with pytest.raises(ValueError):
+        labels(conf[:, :3], GRID)
+    with pytest.raises(ValueError):
+        labels(conf + np.nan, GRID)
+
+
+def test_normalizer_round_trip_and_flip_symmetry():
+    n = LabelNormalizer(max_rotation_rad=math.pi, max_translation_m=45.0)
+    r = np.linspace(-math.pi, math.pi, 11)
+    t = np.linspace(-45, 45, 11)
+    y = n.encode(r, t)
+    assert y.min() >= 0 and y.max() <= 1
+    rr, tt = n.decode(y)
+    assert np.allclose(rr, r) and np.allclose(tt, t)
+    # a horizontal image flip negates rotation: encoded value mirrors about 0.5
+    assert np.allclose(n.encode(-r, t)[:, 0], 1 - y[:, 0])
+
+
+def test_trajectory_arc_then_radial_with_four_intermediate_points():
+    pts = trajectory(0.0, 20.0, 0.5, -10.0)
+    assert len(pts) == 5
+    arc, radial = 20.0 * 0.5, 10.0
+    assert pts[-1] == pytest.approx((0.5, 10.0))
+    # evenly spaced by flight distance: 4 m apart along a 20 m path
+    assert pts[0] == pytest.approx((4.0 / 20.0, 20.0))
+    assert pts[1] == pytest.approx((0.4, 20.0))  # still on the arc
+    assert pts[2] == pytest.approx((0.5, 18.0))  # arc done (10 m), 2 m in
+    assert pts[3] == pytest.approx((0.5, 14.0))
+    assert arc + radial == 20.0
+    assert trajectory(1.0, 10.0, 0.0, 0.0) == [(1.0, 10.0)] * 5
+    assert trajectory(0.0, 5.0, 0.0, -20.0)[-1][1] == 2.0  # clipped, never through the target
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+    assert nearest_index(GRID, -0.01, 14.0) == (0, 2)
+
+
+def test_moves_quantise_and_decode():
+    m = DiscreteMoves()
+    cls = m.quantise(np.array([0.5, -0.5, 0.0]), np.array([-20.0, 0.0, 1.0]))
+    assert [m.move(int(c)) for c in cls] == [(m.rotation_step_rad, -10.0),
+                                            (-m.rotation_step_rad, 0.0), (0.0, 0.0)]
+    with pytest.raises(ValueError):
+        m.move(9)
+
+
+def test_policies_propose_in_range():
+    n = LabelNormalizer(max_rotation_rad=math.pi, max_translation_m=45.0)
+    image = np.zeros((60, 105, 3), np.uint8)
+    torch.manual_seed(0)
+    for pol in (StaticPolicy(), RandomPolicy(n, seed=1), ProposalPolicy(ProposalNet(), n),
+                ClassificationPolicy(MoveClassifier(), DiscreteMoves())):
+        r, t = pol.propose(image)
+        assert abs(r) <= math.pi and abs(t) <= 45.0
+    assert StaticPolicy().propose(image) == (0.0, 0.0)
+    a = [RandomPolicy(n, seed=3).propose(image) for _ in range(2)]
+    assert a[0] == a[1]
+
+
+def test_proposal_net_learns_a_label_from_images():
+    """MSE on sigmoid outputs goes down: the paper's training recipe, tiny data."""
+    torch.manual_seed(0)
+    net = ProposalNet()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    x = torch.randn(8, 3, 48, 84)
+    y = torch.rand(8, 2)
+    losses = []
+    for _ in range(25):
+        loss = torch.nn.functional.mse_loss(net(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] * 0.5
+
+
+def test_table_one_metrics():
+    eps = [Episode(0.5, 0.75), Episode(0.4, 0.4), Episode(0.2, 0.3), Episode(0.6, 0.95),
+           Episode(0.5, 0.9, failed="collision")]
+    assert success_rate(eps) == pytest.approx(3 / 5)
+    assert improvement_rate(eps) == pytest.approx(np.mean([0.5, 0.5, 0.35 / 0.6]))
+    s = summarize(eps)
+    assert s["failed"] == 1 and s["reached_p_thres"] == pytest.approx(1 / 5)
+    lo, hi = s["success_rate_ci95"]
+    assert lo <= s["success_rate"] <= hi
+    assert success_rate([Episode(0.5, 0.5)]) == 0.0 and improvement_rate([]) == 0.0
+    with pytest.raises(ValueError):
+        Episode(0.0, 0.5)
