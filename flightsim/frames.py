@@ -249,3 +249,100 @@ class LocalFrame:
 
     def to_geodetic(self, n: float, e: float, d: float) -> Vec3:
         return ecef_to_geodetic(*self.ned_to_ecef(n, e, d))
+
+
+# ---------------------------------------------------------------- cameras
+#
+# The camera's *optical* frame is OpenCV's: x right, y down, z forward (along
+# the optical axis). A gimbal frame is FRD whose x axis is the optical axis, so
+# optical ← FRD is a fixed permutation. pybullet's view matrix wants OpenGL's
+# camera frame (x right, y up, z backward) in ENU; both live here.
+
+# FRD ← optical: optical x (right) = FRD y, optical y (down) = FRD z, optical z = FRD x.
+_Q_FRD_OPTICAL = quat_from_matrix(((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
+
+
+def quat_ned_frd_to_ned_optical(q_ned_frd: Quat) -> Quat:
+    """Attitude of a forward-looking FRD frame (gimbal) → attitude of its
+    optical frame (x right, y down, z forward), both relative to NED."""
+    return quat_normalize(quat_mul(q_ned_frd, _Q_FRD_OPTICAL))
+
+
+def quat_ned_optical_to_ned_frd(q_ned_optical: Quat) -> Quat:
+    """Inverse of :func:`quat_ned_frd_to_ned_optical`."""
+    return quat_normalize(quat_mul(q_ned_optical, quat_conj(_Q_FRD_OPTICAL)))
+
+
+def quat_ned_to_enu(q_ned_x: Quat) -> Quat:
+    """Re-express an attitude ``x → NED`` as ``x → ENU`` (child frame unchanged)."""
+    return quat_normalize(quat_mul(_Q_ENU_NED, q_ned_x))
+
+
+def quat_enu_to_ned(q_enu_x: Quat) -> Quat:
+    """Inverse of :func:`quat_ned_to_enu`."""
+    return quat_normalize(quat_mul(quat_conj(_Q_ENU_NED), q_enu_x))
+
+
+def look_at_ned_optical(eye_ned: Sequence[float], target_ned: Sequence[float]) -> Quat:
+    """Optical-frame attitude (→ NED) of a camera at ``eye_ned`` looking at
+    ``target_ned`` with no roll (image x axis horizontal).
+
+    Raises ``ValueError`` when the two points coincide or the view is exactly
+    vertical (the roll is then undefined).
+    """
+    dx = [float(t) - float(e) for t, e in zip(target_ned, eye_ned, strict=True)]
+    n = math.sqrt(dx[0] ** 2 + dx[1] ** 2 + dx[2] ** 2)
+    if n < 1e-9:
+        raise ValueError("look_at: eye and target coincide")
+    z = (dx[0] / n, dx[1] / n, dx[2] / n)  # forward
+    # right = down × forward (so that right is horizontal), down = forward × right
+    down = (0.0, 0.0, 1.0)
+    rx = down[1] * z[2] - down[2] * z[1]
+    ry = down[2] * z[0] - down[0] * z[2]
+    rz = down[0] * z[1] - down[1] * z[0]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn < 1e-9:
+        raise ValueError("look_at: view is vertical, roll undefined")
+    x = (rx / rn, ry / rn, rz / rn)
+    y = (z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0])
+    # columns are the optical axes expressed in NED
+    return quat_from_matrix(((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])))
+
+
+def opengl_view_matrix_enu(pos_ned_m: Sequence[float], q_ned_optical: Quat) -> list[float]:
+    """pybullet/OpenGL view matrix (16 floats, column-major) for a camera at
+    ``pos_ned_m`` with optical attitude ``q_ned_optical``, in pybullet's ENU world."""
+    c = ned_to_enu(pos_ned_m)
+    r = quat_to_matrix(quat_ned_to_enu(q_ned_optical))  # columns: optical axes in ENU
+    xo = (r[0][0], r[1][0], r[2][0])
+    yo = (r[0][1], r[1][1], r[2][1])
+    zo = (r[0][2], r[1][2], r[2][2])
+    # OpenGL camera axes: x = optical x, y = -optical y, z = -optical z
+    rows = (xo, (-yo[0], -yo[1], -yo[2]), (-zo[0], -zo[1], -zo[2]))
+    t = [-(row[0] * c[0] + row[1] * c[1] + row[2] * c[2]) for row in rows]
+    return [
+        rows[0][0], rows[1][0], rows[2][0], 0.0,
+        rows[0][1], rows[1][1], rows[2][1], 0.0,
+        rows[0][2], rows[1][2], rows[2][2], 0.0,
+        t[0], t[1], t[2], 1.0,
+    ]  # fmt: skip
+
+
+# ---------------------------------------------------------------- point sets (numpy)
+
+
+def object_flu_to_ned_matrix(yaw_rad: float):
+    """3×3 matrix taking points of an upright object's FLU frame (x forward, y
+    left, z up), turned to heading ``yaw_rad`` (from north, clockwise), into NED."""
+    import numpy as np
+
+    r = np.array(quat_to_matrix(euler_to_quat(0.0, 0.0, yaw_rad)))
+    return r @ np.diag([1.0, -1.0, -1.0])  # FLU → FRD, then FRD → NED
+
+
+def ned_points_to_enu(points_ned):
+    """(N,3) NED points → (N,3) ENU (numpy version of :func:`ned_to_enu`)."""
+    import numpy as np
+
+    p = np.asarray(points_ned, dtype=float)
+    return p[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
