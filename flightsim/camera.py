@@ -89,16 +89,24 @@ class Intrinsics:
         """The intrinsics of the pixel window ``[u0, u0+width) x [v0, v0+height)``."""
         return Intrinsics(width, height, self.fx, self.fy, self.cx - u0, self.cy - v0)
 
-    def opengl_projection(self, near_m: float, far_m: float) -> list[float]:
-        """OpenGL projection (16 floats, column-major) that reproduces this pinhole
-        exactly, image row 0 at the top, for pybullet's ``getCameraImage``."""
+    def opengl_projection(self, near_m: float, far_m: float,
+                          sample_offset_px: tuple[float, float] = (0.0, 0.0)) -> list[float]:
+        """OpenGL projection (16 floats, column-major) that reproduces this pinhole,
+        image row 0 at the top, for pybullet's ``getCameraImage``.
+
+        ``sample_offset_px``: where the rasteriser samples a pixel relative to its
+        centre, in this module's pixel convention. OpenGL samples centres (0, 0);
+        TinyRenderer samples at ``(+0.5, -0.5)`` (measured: see tests/test_world.py),
+        and the principal point is shifted to compensate.
+        """
         w, h = self.width, self.height
+        cx, cy = self.cx - sample_offset_px[0], self.cy - sample_offset_px[1]
         a = -(far_m + near_m) / (far_m - near_m)
         b = -2 * far_m * near_m / (far_m - near_m)
         return [
             2 * self.fx / w, 0.0, 0.0, 0.0,
             0.0, 2 * self.fy / h, 0.0, 0.0,
-            1 - 2 * self.cx / w, 2 * self.cy / h - 1, a, -1.0,
+            1 - 2 * cx / w, 2 * cy / h - 1, a, -1.0,
             0.0, 0.0, b, 0.0,
         ]  # fmt: skip
 

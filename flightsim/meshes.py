@@ -376,8 +376,10 @@ def hedge(rng: np.random.Generator, greens: Sequence[Color]) -> Model:
     return Model("hedge", "hedge", mesh, [mesh.vertices])
 
 
-def wall(rng: np.random.Generator, colors: Sequence[Color]) -> Model:
+def wall(rng: np.random.Generator, colors: Sequence[Color],
+         height_m: float | None = None) -> Model:
     L, H = rng.uniform(4, 9), rng.uniform(1.5, 2.5)
+    H = H if height_m is None else float(height_m)
     c = colors[rng.integers(len(colors))]
     mesh = merge([box((L, 0.25, H), (0, 0, H / 2), c),
                   box((L + 0.1, 0.35, 0.1), (0, 0, H + 0.05), _shade(c, 0.8))])

@@ -45,6 +45,9 @@ from .ground import GroundSkyRenderer, GroundTexture
 from .worldconfig import ObjectConfig, WorldConfig, load_world_config
 
 TARGET_CLASSES = ("car", "person")
+# TinyRenderer shades pixel (i, j) with what lies at its corner (i, j + 1) in camera.py's
+# convention (pixel centres at +0.5): measured with markers, see tests/test_world.py
+TINY_SAMPLE_OFFSET_PX = (0.5, -0.5)
 
 
 @dataclass
@@ -319,11 +322,13 @@ class World:
     def _raw(self, client: int, pose: CameraPose, intr: Intrinsics):
         cam = self.camera
         sun_enu = ned_to_enu(self.sun_dir_ned)
-        renderer = pb.ER_BULLET_HARDWARE_OPENGL if self._egl_plugin is not None \
-            else pb.ER_TINY_RENDERER
+        if self._egl_plugin is not None:
+            renderer, offset = pb.ER_BULLET_HARDWARE_OPENGL, (0.0, 0.0)
+        else:
+            renderer, offset = pb.ER_TINY_RENDERER, TINY_SAMPLE_OFFSET_PX
         _, _, rgba, depth, seg = pb.getCameraImage(
             intr.width, intr.height, opengl_view_matrix_enu(pose.pos_ned_m, pose.q_ned_cam),
-            intr.opengl_projection(cam.near_m, cam.far_m), lightDirection=sun_enu,
+            intr.opengl_projection(cam.near_m, cam.far_m, offset), lightDirection=sun_enu,
             lightColor=(1.0, 0.98, 0.92), lightAmbientCoeff=0.45, lightDiffuseCoeff=0.6,
             lightSpecularCoeff=0.05, shadow=0, renderer=renderer, physicsClientId=client)
         shape = (intr.height, intr.width)
@@ -360,6 +365,14 @@ class World:
         if ground_truth:
             shot.targets = [t for t in (self._truth(tg, shot) for tg in self.targets) if t]
         return shot
+
+    def target_mask(self, target_id: int, pose: CameraPose,
+                    intrinsics: Intrinsics | None = None) -> np.ndarray:
+        """(H, W) bool: the pixels target ``target_id`` covers from ``pose`` when
+        nothing else is in the scene (its unoccluded silhouette)."""
+        intr = intrinsics or self.intrinsics
+        g, gbody = self._ghost(self.targets[target_id])
+        return self._raw(g, pose, intr)[2] == gbody
 
     def _truth(self, target: Target, shot: Render) -> TargetTruth | None:
         from .camera import project
@@ -600,7 +613,7 @@ def build_model(spec: ObjectSpec, cfg: WorldConfig, rng: np.random.Generator) ->
                                    spec.trousers or st.trouser_colors[0], rng),
         "tree": lambda: M.tree(spec.style, rng, st.greens),
         "hedge": lambda: M.hedge(rng, st.greens),
-        "wall": lambda: M.wall(rng, st.wall_colors),
+        "wall": lambda: M.wall(rng, st.wall_colors, spec.height_m),
         "building": lambda: M.building(rng, st.building_colors),
         "distractor": lambda: M.distractor(spec.style, rng),
     }

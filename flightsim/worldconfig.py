@@ -172,7 +172,7 @@ class ObjectConfig(StrictModel):
     yaw_deg: float = 0.0
     style: str | None = None  # car style, "standing"/"walking", tree or distractor style
     color: RGB | None = None  # car body / shirt colour
-    height_m: float | None = Field(None, gt=0.3, lt=2.5)
+    height_m: float | None = Field(None, gt=0.3, lt=2.5, description="person or wall height")
 
     @model_validator(mode="after")
     def _style(self) -> ObjectConfig:

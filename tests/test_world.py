@@ -1,0 +1,166 @@
+import hashlib
+import math
+
+import numpy as np
+import pybullet as pb
+import pytest
+from conftest import tiny_world_config
+
+from flightsim.camera import CameraPose, Intrinsics, project
+from flightsim.frames import ned_to_enu, quat_to_matrix
+from flightsim.world import World
+from flightsim.worldconfig import load_world_config
+from vantage.configfile import ConfigError
+
+CAR = {"kind": "car", "style": "saloon", "pos_ne_m": [10.0, 0.0], "yaw_deg": 90.0,
+       "color": [0.8, 0.1, 0.1]}
+
+
+@pytest.fixture(scope="module")
+def car_world():
+    with World(tiny_world_config([CAR]), seed=3) as w:
+        yield w
+
+
+def _marker(world, pos_ned, radius=0.08):
+    vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=(1, 0, 1, 1),
+                               physicsClientId=world.client)
+    return pb.createMultiBody(0, -1, vis, ned_to_enu(pos_ned), physicsClientId=world.client)
+
+
+def test_pinhole_projection_formula():
+    intr = Intrinsics.from_hfov(420, 240, math.radians(90))
+    assert intr.fx == pytest.approx(210.0)
+    pose = CameraPose.from_gimbal((0, 0, -10), yaw_rad=0.0, pitch_rad=0.0)  # looking north
+    pts = np.array([[20.0, 0, -10], [20.0, 20.0, -10], [20.0, 0, 0]])
+    uv, z = project(pts, pose, intr)
+    assert np.allclose(z, 20.0)
+    assert np.allclose(uv[0], (210, 120))  # on the axis: the principal point
+    assert np.allclose(uv[1], (420, 120))  # 45° right: the right image edge
+    assert np.allclose(uv[2], (210, 120 + 210 * 10 / 20))  # below the horizon: lower in image
+
+
+@pytest.mark.parametrize("pitch_deg", [-30.0, -75.0])
+def test_rendered_points_land_where_projected(car_world, pitch_deg):
+    pose = CameraPose.from_gimbal((-5.0, 3.0, -6.0), math.radians(20), math.radians(pitch_deg))
+    intr = car_world.intrinsics
+    r = np.array(quat_to_matrix(pose.q_ned_cam))
+    points = [np.asarray(pose.pos_ned_m) + r @ np.array(c) for c in
+              [(0.0, 0.0, 8.0), (2.5, -1.0, 8.0), (-3.0, 1.5, 7.0)]]
+    bodies = [_marker(car_world, p, radius=0.25) for p in points]
+    try:
+        shot = car_world.render(pose, ground_truth=False)
+        uv, _ = project(np.array(points), pose, intr)
+        vv, uu = np.mgrid[0:intr.height, 0:intr.width] + 0.5
+        for body, expect in zip(bodies, uv, strict=True):
+            mask = shot.segmentation == body
+            assert mask.sum() > 10
+            centroid = (uu[mask].mean(), vv[mask].mean())
+            # 0.35 px: a sphere off-axis images to an ellipse whose centroid shifts outward
+            assert np.allclose(centroid, expect, atol=0.35), (centroid, expect)
+    finally:
+        for b in bodies:
+            pb.removeBody(b, physicsClientId=car_world.client)
+
+
+def test_ground_truth_box_matches_mask_and_3d_box(car_world):
+    target = car_world.targets[0]
+    assert target.cls == "car"
+    pose = CameraPose.look_at((0.0, -4.0, -5.0), target.center_ned_m)
+    shot = car_world.render(pose)
+    (truth,) = shot.targets
+    mask = shot.segmentation == target.body_id
+    rows, cols = np.nonzero(mask)
+    assert truth.bbox_xyxy == (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    assert truth.visible_pixels == mask.sum() > 500
+    # nothing hides it: the ghost render of the car alone covers the same pixels
+    assert truth.full_bbox_xyxy == truth.bbox_xyxy
+    assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
+    # the visible box lies inside the projection of the 3D box
+    uv, _ = project(target.corners_ned(), pose, shot.intrinsics)
+    x1, y1, x2, y2 = truth.bbox_xyxy
+    assert uv[:, 0].min() - 1 <= x1 and x2 <= uv[:, 0].max() + 1
+    assert uv[:, 1].min() - 1 <= y1 and y2 <= uv[:, 1].max() + 1
+    # the 3D box is a car's: ~4.7 m long, along the heading (east)
+    assert 4.3 < target.size_m[0] < 5.3 and 1.3 < target.size_m[2] < 1.6
+    assert abs(target.yaw_rad - math.pi / 2) < 1e-9
+    # the image shows red paint where the mask says "car"
+    assert shot.image[mask][:, 0].mean() > 1.5 * shot.image[mask][:, 2].mean()
+
+
+def test_visible_fraction_behind_a_wall():
+    person = {"kind": "person", "style": "standing", "pos_ne_m": [12.0, 0.0], "height_m": 1.8}
+    wall = {"kind": "wall", "pos_ne_m": [9.0, 0.0], "yaw_deg": 90.0,  # runs east-west
+            "height_m": 1.0}
+    with World(tiny_world_config([person, wall]), seed=5) as w:
+        wall_obj = next(o for o in w.objects if o.kind == "wall")
+        wall_top = wall_obj.model.bounds()[1][2]  # includes the coping
+        # a level camera at the wall's top height: everything of the person below
+        # that height is hidden, everything above the image centre line is seen
+        pose = CameraPose.from_gimbal((0.0, 0.0, -wall_top), 0.0, 0.0)
+        shot = w.render(pose)
+        (truth,) = shot.targets
+        full = w.target_mask(0, pose)
+        cy = int(shot.intrinsics.cy)
+        expected = full[:cy].sum() / full.sum()
+        assert 0.15 < expected < 0.85
+        assert truth.visible_fraction == pytest.approx(expected, abs=0.03)
+        assert truth.full_pixels == full.sum()
+        # from behind the person (wall on the far side) it is fully visible
+        back = CameraPose.from_gimbal((24.0, 0.0, -wall_top), math.pi, 0.0)
+        assert w.render(back).targets[0].visible_fraction == pytest.approx(1.0, abs=0.002)
+
+
+def test_same_seed_same_image_other_seed_other_image():
+    cfg = load_world_config("train")
+    small = cfg.model_copy(update={
+        "ground": cfg.ground.model_copy(update={"texture_size": 512}),
+        "population": cfg.population.model_copy(update={"trees": 3, "distractors": 3})})
+
+    def digest(seed):
+        with World(small, seed=seed) as w:
+            pose = CameraPose.look_at((-25.0, -10.0, -12.0), w.targets[0].center_ned_m)
+            return hashlib.sha256(w.render(pose, ground_truth=False).image.tobytes()).hexdigest()
+
+    a = digest(7)
+    assert digest(7) == a
+    assert digest(8) != a
+
+
+def test_ground_fast_path_matches_general_path(car_world):
+    pose = CameraPose.from_gimbal((0.0, 0.0, -8.0), 0.3, math.radians(-25))
+    r = np.array(quat_to_matrix(pose.q_ned_cam))
+    g = car_world.ground
+    fast = g._render_rows(car_world.intrinsics, pose.pos_ned_m, r)
+    slow = g._render_general(car_world.intrinsics, pose.pos_ned_m, r)
+    diff = np.abs(fast - slow)
+    assert np.median(diff) < 1e-4 and np.mean(diff) < 0.01
+
+
+def test_camera_below_ground_is_refused(car_world):
+    with pytest.raises(ValueError, match="above the ground"):
+        car_world.render(CameraPose.from_gimbal((0, 0, 0.5), 0, 0))
+
+
+@pytest.mark.parametrize("text, field, reason", [
+    ("styles:\n  car_styles: [saloon, tank]\n", "styles.car_styles", "unknown car style 'tank'"),
+    ("sun:\n  elevation_deg: [2, 40]\n", "sun.elevation_deg", "within [5, 90]"),
+    ("population:\n  cars: -1\n", "population.cars", "greater than or equal to 0"),
+    ("objects:\n  - kind: car\n    pos_ne_m: [1, 2]\n    colour: [1, 0, 0]\n",
+     "objects[0].colour", "Extra inputs are not permitted"),
+    ("ground:\n  base: lava\n", "ground.base", "unknown material 'lava'"),
+])
+def test_bad_world_file_names_file_field_reason(tmp_path, text, field, reason):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_world_config(path)
+    msg = str(err.value)
+    assert str(path) in msg and field in msg and reason in msg, msg
+
+
+def test_shipped_worlds_differ_train_vs_eval():
+    train, ev = load_world_config("train"), load_world_config("eval")
+    assert set(ev.styles.car_styles) - set(train.styles.car_styles)  # held-out styles
+    assert not set(map(tuple, ev.styles.car_colors)) & set(map(tuple, train.styles.car_colors))
+    assert train.ground.base != ev.ground.base
