@@ -9,7 +9,8 @@ from any camera pose, with ground truth.
     shot.image                                   # (240, 420, 3) uint8
     shot.targets[0].bbox_xyxy, shot.targets[0].visible_fraction
 
-One pybullet client per world, DIRECT mode, ``physicsClientId`` on every call.
+One pybullet client per world for rendering and one for collision geometry
+(DIRECT mode, ``physicsClientId`` on every call).
 Objects are drawn by TinyRenderer (or the EGL plugin); ground and sky are drawn
 per pixel by :mod:`flightsim.ground` where no object is (see there for why).
 Each target also lives alone in a small "ghost" client, rendered over just its
@@ -67,8 +68,8 @@ class ObjectSpec:
 class WorldObject:
     spec: ObjectSpec
     model: M.Model
-    body_id: int
-    collision_ids: list[int]
+    body_id: int  # in World.client (visual)
+    collision_ids: list[int]  # in World.collision_client, one per convex hull
     rot_ned: np.ndarray  # object FLU → NED
 
     @property
@@ -215,6 +216,7 @@ class World:
         self.sun_dir_ned: Vec3 = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
                                   -math.sin(el))
         self.client = pb.connect(pb.DIRECT)
+        self.collision_client = pb.connect(pb.DIRECT)
         self._ghosts: dict[int, tuple[int, int]] = {}  # target id → (client, body)
         self._egl_plugin = None
         try:
@@ -273,12 +275,14 @@ class World:
             pos = ned_to_enu((n, e, 0.0))
             orn = quat_ned_frd_to_enu_flu(euler_to_quat(0.0, 0.0, spec.yaw_rad))
             orn_xyzw = (orn[1], orn[2], orn[3], orn[0])
-            cols = [pb.createCollisionShape(pb.GEOM_MESH, vertices=np.unique(
-                np.round(h, 4), axis=0).tolist(), physicsClientId=c) for h in model.hulls]
-            body = pb.createMultiBody(0, cols[0], vis, pos, orn_xyzw, physicsClientId=c)
-            extra = [pb.createMultiBody(0, col, -1, pos, orn_xyzw, physicsClientId=c)
-                     for col in cols[1:]]
-            obj = WorldObject(spec, model, body, [body, *extra],
+            body = pb.createMultiBody(0, -1, vis, pos, orn_xyzw, physicsClientId=c)
+            # collision geometry lives in its own client: TinyRenderer draws the
+            # collision shapes of bodies that have no visual shape
+            cc = self.collision_client
+            cols = [pb.createMultiBody(0, pb.createCollisionShape(
+                pb.GEOM_MESH, vertices=np.unique(np.round(h, 4), axis=0).tolist(),
+                physicsClientId=cc), -1, pos, orn_xyzw, physicsClientId=cc) for h in model.hulls]
+            obj = WorldObject(spec, model, body, cols,
                               object_flu_to_ned_matrix(spec.yaw_rad))
             self.objects.append(obj)
             for h in model.hulls:
@@ -414,9 +418,11 @@ class World:
             if pb.isConnected(physicsClientId=g):
                 pb.disconnect(physicsClientId=g)
         self._ghosts.clear()
-        if self.client is not None and pb.isConnected(physicsClientId=self.client):
-            pb.disconnect(physicsClientId=self.client)
-        self.client = None
+        for attr in ("client", "collision_client"):
+            cid = getattr(self, attr, None)
+            if cid is not None and pb.isConnected(physicsClientId=cid):
+                pb.disconnect(physicsClientId=cid)
+            setattr(self, attr, None)
 
     def __enter__(self) -> World:
         return self

@@ -1,0 +1,87 @@
+"""The camera streamer: renders the gimbal camera at a fixed sim-time rate and
+sends stamped frames (:mod:`flightsim.stream`), as a step observer of the SITL.
+
+::
+
+    world = World.load("train", seed=7)
+    cam = CameraStreamer(world)                  # 30 Hz of sim time, udp://127.0.0.1:5600
+    loop.observers.append(cam)                   # the loop calls cam.on_step(sim, commander)
+    cam.camera_info                              # for CAMERA_INFORMATION / VIDEO_STREAM_INFORMATION
+
+The gimbal pitch is read from ``commander.gimbal_pitch_rad`` when the
+commander has it (DO_GIMBAL_MANAGER_PITCHYAW sets it), else the configured
+``gimbal_pitch_deg``. Yaw follows the body, roll is stabilised to 0.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+from .camera import DEFAULT_VIDEO_PORT, CameraInfo, CameraPose, camera_pose_from_vehicle
+from .stream import MAX_DATAGRAM, FrameSender, encode_frame
+from .world import Render, World
+
+
+class CameraStreamer:
+    """Render + send one frame every ``1 / fps`` seconds of sim time."""
+
+    def __init__(self, world: World, dests: list[tuple[str, int]] | None = None,
+                 encoding: str = "jpeg", max_datagram: int = MAX_DATAGRAM,
+                 on_frame: Callable[[int, Render], None] | None = None):
+        self.world = world
+        self.cfg = world.camera
+        self.dests = list(dests or [("127.0.0.1", DEFAULT_VIDEO_PORT)])
+        self.encoding = encoding
+        self.sender = FrameSender(self.dests, max_datagram)
+        self.on_frame = on_frame  # called after each send: (frame_id, render)
+        self.frame_id = 0
+        self._next_us = 0
+        self.render_s = 0.0  # wall time spent rendering + encoding + sending
+        # frame_id -> time.monotonic_ns() when its render finished (for latency benches)
+        self.render_done_ns: dict[int, int] | None = None
+        host, port = self.dests[0]
+        self.camera_info = CameraInfo.from_config(self.cfg, host, port, encoding)
+
+    def pitch_rad(self, commander=None) -> float:
+        pitch = getattr(commander, "gimbal_pitch_rad", None) if commander is not None else None
+        if pitch is None or not math.isfinite(pitch):
+            return math.radians(self.cfg.gimbal_pitch_deg)
+        return float(pitch)
+
+    def on_step(self, sim, commander=None) -> None:
+        """Step observer: send a frame when its sim time has come."""
+        if sim.time_us < self._next_us:
+            return
+        s = sim.state()
+        pose = camera_pose_from_vehicle(s.pos_ned_m, s.q_ned_frd, self.pitch_rad(commander),
+                                        self.cfg.mount_frd_m)
+        if pose.pos_ned_m[2] < -0.05:  # the camera is above the ground
+            self.capture(pose, s.time_us)
+        else:
+            self.frame_id += 1  # no image on the ground; keep the schedule
+        self._schedule(s.time_us)
+
+    def _schedule(self, now_us: int) -> None:
+        period = 1e6 / self.cfg.fps
+        k = math.floor(now_us / period) + 1
+        self._next_us = int(round(k * period))
+
+    def capture(self, pose: CameraPose, time_us: int) -> Render:
+        """Render ``pose`` now, stamp it ``time_us``, send it; returns the render."""
+        t0 = time.perf_counter()
+        shot = self.world.render(pose, ground_truth=False)
+        if self.render_done_ns is not None:
+            self.render_done_ns[self.frame_id] = time.monotonic_ns()
+        data = encode_frame(self.frame_id, time_us, pose, shot.intrinsics, shot.image,
+                            self.encoding, self.cfg.jpeg_quality)
+        self.sender.send(self.frame_id, data)
+        self.render_s += time.perf_counter() - t0
+        if self.on_frame is not None:
+            self.on_frame(self.frame_id, shot)
+        self.frame_id += 1
+        return shot
+
+    def close(self) -> None:
+        self.sender.close()
