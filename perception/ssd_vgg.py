@@ -26,6 +26,7 @@ import torch
 from torch import nn
 from torchvision.models.detection.anchor_utils import DefaultBoxGenerator
 from torchvision.models.detection.ssd import SSD, SSDHead
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
 
@@ -107,10 +108,39 @@ class VGGBackbone(nn.Module):
         return out
 
 
+class CachedDefaultBoxGenerator(DefaultBoxGenerator):
+    """torchvision's SSD anchors, computed once per input geometry (the camera's
+    size never changes, and recomputing them costs ~1 ms a frame)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._cache: dict = {}
+
+    def forward(self, image_list, feature_maps):
+        key = (tuple(image_list.tensors.shape[-2:]), tuple(image_list.image_sizes),
+               tuple(tuple(f.shape[-2:]) for f in feature_maps), feature_maps[0].device,
+               feature_maps[0].dtype)
+        if key not in self._cache:
+            if len(self._cache) > 8:
+                self._cache.clear()
+            self._cache[key] = super().forward(image_list, feature_maps)
+        return [a.clone() for a in self._cache[key]]
+
+
+class FixedSizeTransform(GeneralizedRCNNTransform):
+    """SSD's transform, but images already at the fixed size are not resampled
+    (torchvision interpolates even then, costing time and blurring the image)."""
+
+    def resize(self, image, target=None):
+        if self.fixed_size is not None and tuple(image.shape[-2:]) == tuple(self.fixed_size):
+            return image, target
+        return super().resize(image, target)
+
+
 def build_model(config: SSDVGGConfig) -> SSD:
     backbone = VGGBackbone(config.widths, config.extra_width)
-    anchors = DefaultBoxGenerator([list(a) for a in config.aspect_ratios],
-                                  scales=list(config.scales))
+    anchors = CachedDefaultBoxGenerator([list(a) for a in config.aspect_ratios],
+                                        scales=list(config.scales))
     w = config.widths
     e = config.extra_width
     in_channels = [w[2], w[4], e, e, e]
@@ -120,6 +150,9 @@ def build_model(config: SSDVGGConfig) -> SSD:
                 head=head, score_thresh=config.score_thresh, nms_thresh=config.nms_thresh,
                 detections_per_img=config.detections_per_img,
                 topk_candidates=config.topk_candidates)
+    t = model.transform
+    model.transform = FixedSizeTransform(t.min_size, t.max_size, t.image_mean, t.image_std,
+                                         size_divisible=t.size_divisible, fixed_size=t.fixed_size)
     return model
 
 

@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
     "demo": ("fly the main user journey end to end and report it", "vantage.demo:setup"),
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
+    "data": ("render a dataset in teleport mode (vantage data detection)",
+             "perception.dataset_detection:setup"),
     "train": ("train a model (vantage train detector --data DIR)",
               "perception.train_detector:setup"),
 }
