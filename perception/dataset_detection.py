@@ -151,7 +151,6 @@ def build(cfg: DetectionDatasetConfig, out: str | Path, workers: int = 2,
     out = Path(out)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    sidecar_path = out / "dataset.json"
     cfg_json = cfg.model_dump(mode="json")
     if (out / "config.json").exists():
         old = json.loads((out / "config.json").read_text())

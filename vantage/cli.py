@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
     "data": ("render a dataset in teleport mode (vantage data detection)",
              "perception.dataset_detection:setup"),
+    "manifold": ("build / plot confidence manifolds (vantage manifold build)",
+                 "perception.manifold:setup"),
     "train": ("train a model (vantage train detector --data DIR)",
               "perception.train_detector:setup"),
 }

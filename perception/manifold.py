@@ -1,0 +1,243 @@
+"""``vantage manifold build``: the detector's confidence over viewpoints.
+
+For each target in each (training) world, the camera visits every viewpoint of
+a :class:`~perception.viewpoints.ViewpointGrid` around it — 76 angles × 65
+radii in the paper, radii up to 60 m — at a fixed altitude, aimed at the
+target's centre, and the detector runs on the rendered image. Confidence is
+DESIGN.md's ground-truth rule: the highest score among detections of the
+target's class whose box has IoU >= 0.5 with the target's visible box (from
+the segmentation buffer), else 0.
+
+Output, per target, ``targets/w{seed}_t{id}.npz``: ``confidence[n_angles,
+n_radii]``, ``visible_fraction``, the grid, altitude and target; each written
+atomically and skipped when present (resumable), so a killed build continues.
+Images are not stored: :func:`viewpoint_pose` re-renders any viewpoint
+deterministically (the navigation network's training set does so). Plots:
+polar heat maps per target (the paper's Figs. 5 and 6) and the label-mapping
+picture (Fig. 4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.configfile import StrictModel, load_yaml
+
+from .detection import Detection, ground_truth_confidence
+from .viewpoints import ViewpointGrid, labels
+
+
+class ManifoldConfig(StrictModel):
+    world: str = "train"
+    seeds: tuple[int, ...] = (0, 1, 2, 3)
+    max_targets_per_world: int | None = Field(None, ge=1)
+    n_angles: int = Field(76, ge=2)
+    n_radii: int = Field(65, ge=1)
+    min_radius_m: float = Field(4.0, gt=0)
+    max_radius_m: float = Field(60.0, gt=0)
+    altitude_m: float = Field(6.0, gt=0.5, le=120)
+    detector: str = "ssd-vgg"
+    checkpoint: str = "models/ssd_vgg.pt"
+
+    @property
+    def grid(self) -> ViewpointGrid:
+        return ViewpointGrid(self.n_angles, self.n_radii, self.min_radius_m, self.max_radius_m)
+
+
+def viewpoint_pose(target_center_ned_m, angle_rad: float, radius_m: float, altitude_m: float):
+    """Camera pose of viewpoint ``(angle, radius)`` around a target: bearing
+    ``angle_rad`` from the target (NED, clockwise from north), ``altitude_m``
+    above the ground, aimed at the target's centre."""
+    from flightsim.camera import CameraPose
+
+    c = target_center_ned_m
+    eye = (c[0] + radius_m * math.cos(angle_rad), c[1] + radius_m * math.sin(angle_rad),
+           -altitude_m)
+    return CameraPose.look_at(eye, c)
+
+
+def visible_box(segmentation: np.ndarray, body_id: int):
+    mask = segmentation == body_id
+    if not mask.any():
+        return None, 0
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1), int(mask.sum())
+
+
+def target_manifold(world, target, detector, cfg: ManifoldConfig, progress=None) -> dict:
+    """Confidence (and visible pixels) over the grid for one target."""
+    grid = cfg.grid
+    conf = np.zeros((grid.n_angles, grid.n_radii), np.float32)
+    pixels = np.zeros((grid.n_angles, grid.n_radii), np.int32)
+    for a, ang in enumerate(grid.angles_rad):
+        for r, rad in enumerate(grid.radii_m):
+            shot = world.render(viewpoint_pose(target.center_ned_m, ang, rad, cfg.altitude_m),
+                                ground_truth=False)
+            box, n = visible_box(shot.segmentation, target.body_id)
+            pixels[a, r] = n
+            if box is not None:
+                dets: list[Detection] = detector.detect(shot.image)
+                conf[a, r] = ground_truth_confidence(dets, target.cls, box)
+            if progress is not None:
+                progress.update(1)
+    return {"confidence": conf, "visible_pixels": pixels}
+
+
+def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
+          command: str | None = None, detector=None) -> dict:
+    from tqdm import tqdm
+
+    from flightsim.world import World
+
+    from .detection import create
+
+    out = Path(out)
+    (out / "targets").mkdir(parents=True, exist_ok=True)
+    cfg_json = cfg.model_dump(mode="json")
+    if (out / "config.json").exists():
+        if json.loads((out / "config.json").read_text()) != cfg_json:
+            raise ValueError(f"{out}: holds a manifold built with a different config; "
+                             "use another folder or the same config to resume")
+    else:
+        write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
+    if detector is None:
+        detector = create(cfg.detector, checkpoint=cfg.checkpoint)
+    grid = cfg.grid
+    per_target = grid.n_angles * grid.n_radii
+    files = []
+    for seed in cfg.seeds:
+        with World.load(cfg.world, seed=seed) as world:
+            targets = world.targets[:cfg.max_targets_per_world]
+            bar = tqdm(total=per_target * len(targets), desc=f"manifold {cfg.world}/{seed}",
+                       unit="view", disable=not progress)
+            for t in targets:
+                path = out / "targets" / f"w{seed}_t{t.target_id}.npz"
+                files.append(path)
+                if path.exists():
+                    bar.update(per_target)
+                    continue
+                m = target_manifold(world, t, detector, cfg, bar)
+                buf = io.BytesIO()
+                np.savez_compressed(
+                    buf, confidence=m["confidence"], visible_pixels=m["visible_pixels"],
+                    angles_rad=grid.angles_rad, radii_m=grid.radii_m,
+                    altitude_m=cfg.altitude_m, world_seed=seed, target_id=t.target_id,
+                    cls=t.cls, center_ned_m=np.asarray(t.center_ned_m))
+                write_bytes_atomic(path, buf.getvalue())
+            bar.close()
+    summary = {"kind": "vantage confidence manifold", "config": cfg_json,
+               "command": command or " ".join(sys.argv),
+               "detector_meta": getattr(detector, "meta", {}).get("metrics"),
+               "targets": [p.name for p in files]}
+    write_text_atomic(out / "manifold.json", json.dumps(summary, indent=2, default=str))
+    return summary
+
+
+def load_target(path: str | Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def plot_polar(m: dict, path: str | Path, threshold: float = 0.9) -> Path:
+    """Polar heat map: angle around the target, radius outwards (Figs. 5/6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ang, rad, conf = m["angles_rad"], m["radii_m"], m["confidence"]
+    step = ang[1] - ang[0] if len(ang) > 1 else 2 * math.pi
+    a_edges = np.append(ang - step / 2, ang[-1] + step / 2)
+    dr = rad[1] - rad[0] if len(rad) > 1 else 1.0
+    r_edges = np.append(rad - dr / 2, rad[-1] + dr / 2)
+    fig = plt.figure(figsize=(5.5, 5))
+    ax = fig.add_subplot(projection="polar")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)  # clockwise from north, as the bearing
+    mesh = ax.pcolormesh(a_edges, r_edges, conf.T, vmin=0, vmax=1, cmap="viridis",
+                         shading="flat")
+    ax.contour(ang, rad, conf.T, levels=[threshold], colors="white", linewidths=0.8)
+    fig.colorbar(mesh, ax=ax, label="confidence", shrink=0.8)
+    ax.set_title(f"{m['cls']} (world {int(m['world_seed'])}, target {int(m['target_id'])}), "
+                 f"altitude {float(m['altitude_m']):.0f} m", fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def plot_label_mapping(m: dict, path: str | Path, radius_index: int | None = None,
+                       threshold: float = 0.9) -> Path:
+    """Fig. 4: confidence along the circle at one radius, the threshold, and for
+    one viewpoint the bar to its nearest above-threshold viewpoint (its label)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ang, rad, conf = m["angles_rad"], m["radii_m"], m["confidence"]
+    grid = ViewpointGrid(len(ang), len(rad), float(rad[0]), float(rad[-1]))
+    lab = labels(conf, grid, threshold)
+    r = radius_index if radius_index is not None else int(np.argmax((conf < threshold).sum(0)))
+    row = conf[:, r]
+    # a viewpoint below threshold whose label is a pure rotation, if any
+    cands = [a for a in range(len(ang)) if not lab.stay[a, r] and lab.translation_m[a, r] == 0]
+    a0 = cands[len(cands) // 2] if cands else int(np.argmin(row))
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(ang, row, "-o", ms=2, label=f"confidence at r = {rad[r]:.0f} m")
+    ax.axhline(threshold, color="k", ls="--", lw=1, label=f"threshold {threshold}")
+    ax.plot([ang[a0]], [row[a0]], "o", color="tab:red", ms=8, label="current viewpoint")
+    rot = lab.rotation_rad[a0, r]
+    ax.annotate("", xy=(ang[a0] + rot, -0.06), xytext=(ang[a0], -0.06),
+                arrowprops=dict(arrowstyle="->", color="tab:red", lw=3))
+    ax.text(ang[a0] + rot / 2, -0.13, f"label {rot:+.2f} rad, {lab.translation_m[a0, r]:+.0f} m",
+            color="tab:red", ha="center", fontsize=8)
+    ax.set_xlabel("angle around the target (rad, clockwise from north)")
+    ax.set_ylim(-0.18, 1.02)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def setup(parser: argparse.ArgumentParser):
+    parser.add_argument("action", choices=["build", "plot"], help="build, or plot a built one")
+    parser.add_argument("--out", default="data/manifold", help="manifold folder")
+    parser.add_argument("--config", default=None, help="YAML ManifoldConfig")
+    parser.add_argument("--checkpoint", default=None, help="detector checkpoint")
+    parser.add_argument("--no-progress", action="store_true")
+
+    def run(args) -> int:
+        from vantage.configfile import validate_mapping
+
+        over = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+        cfg = (load_yaml(ManifoldConfig, args.config, over) if args.config
+               else validate_mapping(ManifoldConfig, over, "command line"))
+        out = Path(args.out)
+        if args.action == "build":
+            build(cfg, out, progress=not args.no_progress,
+                  command="vantage " + " ".join(sys.argv[1:]))
+        files = sorted((out / "targets").glob("*.npz"))
+        if not files:
+            raise ValueError(f"{out}: no targets built yet (run: vantage manifold build)")
+        for f in files:
+            m = load_target(f)
+            plot_polar(m, out / "plots" / f"{f.stem}_polar.png")
+            plot_label_mapping(m, out / "plots" / f"{f.stem}_labels.png")
+        print(f"{len(files)} targets; plots in {out / 'plots'}")
+        return 0
+
+    return run
