@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean
+.PHONY: demo test lint bench venv clean models
 
 $(STAMP): requirements.txt requirements-dev.txt setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
+
+# Rebuild the shipped detector from scratch (2-core CPU: ~10 min data, ~60 min training)
+models: $(STAMP)
+	$(BIN)/vantage data detection --out data/detection --workers 2
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 12
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 
 BENCHES: dict[str, tuple[str, str]] = {
     "sim": ("FDM + controller real-time factor vs bare JSBSim", "flightsim.bench:bench_sim"),
+    "detector": ("shipped detector: fps, latency, mAP, ECE", "perception.bench:bench_detector"),
 }
 
 
@@ -20,6 +22,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--json", action="store_true", help="print one JSON object, last line")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds to fly")
     parser.add_argument("--repeats", type=int, default=None, help="best of N runs")
+    parser.add_argument("--checkpoint", default=None, help="model to measure (detector)")
     parser.add_argument("--out", default=None, help="also write the JSON object to this file")
     return run
 
@@ -37,6 +40,12 @@ def run(args: argparse.Namespace) -> int:
         if args.repeats < 1:
             raise ValueError("--repeats must be >= 1")
         kwargs["repeats"] = args.repeats
+    if args.checkpoint is not None:
+        kwargs["checkpoint"] = args.checkpoint
+    accepted = inspect.signature(bench).parameters
+    unknown = [k for k in kwargs if k not in accepted]
+    if unknown:
+        raise ValueError(f"bench {args.name} takes no --{unknown[0].replace('_', '-')}")
     result = bench(**kwargs)
     if not args.json:
         width = max(len(k) for k in result)

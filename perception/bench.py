@@ -1,0 +1,76 @@
+"""``vantage bench detector``: speed and quality of the shipped detector.
+
+``fps`` and ``latency_ms`` (p50/p95) time ``detect()`` end to end (tensor
+conversion, network, NMS, calibration) on real 420×240 frames from the val
+worlds, on 2 CPU threads. ``map50``/``map`` and ``ece_*`` are recomputed on the
+val split when the dataset folder is present, else read from the checkpoint's
+metadata (measured when it was trained) and marked so.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str = "data/detection",
+                   frames: int = 200) -> dict:
+    from .calibration import expected_calibration_error
+    from .coco import CocoDetectionDataset
+    from .evaluate_detector import evaluate, run_detector, score_correct_pairs
+    from .ssd_vgg import SSDVGGDetector
+
+    det = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu")
+    have_data = (Path(data) / "val.json").exists()
+    if have_data:
+        val = CocoDetectionDataset(data, "val")
+        images = [val.load_image(i) for i in range(min(len(val), 50))]
+    else:
+        rng = np.random.default_rng(0)
+        images = [rng.integers(0, 255, (*det.config.image_hw, 3), dtype=np.uint8)
+                  for _ in range(10)]
+    for im in images[:10]:
+        det.detect(im)  # warm-up
+    lat = []
+    for k in range(frames):
+        t0 = time.perf_counter()
+        det.detect(images[k % len(images)])
+        lat.append(time.perf_counter() - t0)
+    lat_ms = np.asarray(lat) * 1000
+    result = {
+        "bench": "detector", "checkpoint": checkpoint,
+        "checkpoint_bytes": Path(checkpoint).stat().st_size,
+        "threads": torch.get_num_threads(), "frames": frames,
+        "fps": round(1000.0 / float(np.median(lat_ms)), 1),
+        "latency_ms": {"p50": round(float(np.percentile(lat_ms, 50)), 2),
+                       "p95": round(float(np.percentile(lat_ms, 95)), 2)},
+    }
+    if have_data:
+        raw = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu", calibrate=False)
+        dets = run_detector(raw, val)
+        m = evaluate(raw, val, detections=dets)
+        s, c = score_correct_pairs(val, dets)
+        result.update({
+            "map50": m["overall"]["map50"], "map": m["overall"]["map"],
+            "map50_within_30m": m.get("within_30m", {}).get("map50"),
+            "map50_by_distance": {k: v["map50"] for k, v in m.items()
+                                  if k.startswith("distance_")},
+            "ece_before": round(expected_calibration_error(s, c), 4),
+            "ece_after": (round(expected_calibration_error(det.calibration(s), c), 4)
+                          if det.calibration is not None else None),
+            "quality_source": f"measured now on {data}/val.json ({len(val)} images)",
+        })
+    else:
+        meta = det.meta
+        result.update({
+            "map50": meta.get("metrics", {}).get("overall", {}).get("map50"),
+            "map": meta.get("metrics", {}).get("overall", {}).get("map"),
+            "ece_before": meta.get("ece_before"), "ece_after": meta.get("ece_after"),
+            "quality_source": "checkpoint metadata (measured at training time)",
+        })
+    result["machine"] = f"{platform.machine()}, {torch.get_num_threads()} threads"
+    return result
