@@ -183,7 +183,6 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("what", choices=["detector"], help="what to train")
     parser.add_argument("--data", required=True, help="COCO dataset folder")
     parser.add_argument("--out", default="models/ssd_vgg.pt")
     parser.add_argument("--epochs", type=int, default=30)

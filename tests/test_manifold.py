@@ -28,8 +28,9 @@ class SegmentationOracle(Detector):
 
     classes = ("person", "car")
 
-    def __init__(self, world):
+    def __init__(self, world, gain: float = 2.0):
         self.world = world
+        self.gain = gain
         self.last = None
 
     def detect_batch(self, images):
@@ -40,7 +41,7 @@ class SegmentationOracle(Detector):
                 out.append([])
                 continue
             area = (box[2] - box[0]) * (box[3] - box[1])
-            out.append([Detection("person", min(1.0, n / area * 2.0), box),
+            out.append([Detection("person", min(1.0, n / area * self.gain), box),
                         Detection("car", 0.99, (0, 0, 5, 5))])
         return out
 
@@ -86,3 +87,76 @@ def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
     assert plot_label_mapping(m, tmp_path / "l.png").stat().st_size > 10_000
     world.close()
     assert np.all(m["visible_pixels"][0] > 0)
+
+
+def _fake_manifold(folder, seeds, cfg):
+    """Manifold files with a known confidence pattern (good to the north)."""
+    import json
+
+    (folder / "targets").mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(cfg.model_dump(mode="json")))
+    grid = cfg.grid
+    for s in seeds:
+        conf = np.where(np.cos(grid.angles_rad)[:, None] > 0.5, 0.95, 0.3) * \
+            np.ones((1, grid.n_radii))
+        np.savez(folder / "targets" / f"w{s}_t0.npz", confidence=conf.astype(np.float32),
+                 visible_pixels=np.ones_like(conf, dtype=np.int32), angles_rad=grid.angles_rad,
+                 radii_m=grid.radii_m, altitude_m=cfg.altitude_m, world_seed=s, target_id=0,
+                 cls="person", center_ned_m=np.array([0.0, 0.0, -0.9]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["proposed", "classification"])
+def test_nav_training_round_trip(tmp_path, model):
+    from perception.train_nav import NavTrainConfig, load_policy, train_nav
+
+    cfg = ManifoldConfig(seeds=(0, 1), n_angles=6, n_radii=2, min_radius_m=6.0,
+                         max_radius_m=12.0, altitude_m=2.0)
+    _fake_manifold(tmp_path / "m", (0, 1), cfg)
+    world = World(tiny_world_config([PERSON, WALL]), seed=0)
+
+    class TinyRenderer:
+        def image(self, seed, center, angle, radius):
+            return world.render(viewpoint_pose(center, angle, radius, 2.0),
+                                ground_truth=False).image
+
+    out = tmp_path / f"{model}.pt"
+    meta = train_nav(NavTrainConfig(manifold=str(tmp_path / "m"), model=model, out=str(out),
+                                    val_seeds=(1,), epochs=2, batch_size=4,
+                                    max_samples_per_target=4),
+                     progress=False, command="test", renderer=TinyRenderer())
+    world.close()
+    assert meta["n_train"] == 4 and meta["n_val"] == 4 and len(meta["log"]) == 2
+    assert meta["normalizer"]["max_translation_m"] == 6.0
+    policy = load_policy(out)
+    assert policy.name == model
+    r, t = policy.propose(np.zeros((240, 420, 3), np.uint8))
+    assert abs(r) <= math.pi and abs(t) <= 12.0
+
+
+def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
+    from perception.eval_teleport import TeleportEvalConfig, evaluate
+
+    world = World(tiny_world_config([PERSON, WALL]), seed=0)
+    oracle = SegmentationOracle(world, gain=1.0)  # a person fills ~half its box: unsure
+    real_render = World.render
+
+    def render(self, pose, *a, **k):
+        oracle.last = real_render(self, pose, *a, **k)
+        return oracle.last
+
+    monkeypatch.setattr(World, "render", render)
+    monkeypatch.setattr(World, "load", classmethod(lambda cls, name, seed=0: world))
+    monkeypatch.setattr(World, "__exit__", lambda self, *exc: None)
+    cfg = TeleportEvalConfig(seeds=(0,), episodes=6, altitude_m=2.0, min_radius_m=5.0,
+                             max_radius_m=15.0, policies={"static": None, "random": None})
+    result = evaluate(cfg, tmp_path, progress=False, detector=oracle, command="test")
+    world.close()
+    table = result["table"]
+    assert table["static"]["episodes"] == 6 and table["static"]["success_rate"] == 0.0
+    assert all(0 < s["initial"] < 0.9 for s in result["spawns"])
+    for e in result["episodes"]["random"]:
+        assert e["final"] >= e["initial"]  # points that did not improve are discarded
+    md = (tmp_path / "teleport.md").read_text()
+    assert "| static | 0 %" in md and "| random |" in md
+    assert (tmp_path / "teleport_success_vs_initial.png").stat().st_size > 10_000

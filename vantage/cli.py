@@ -27,8 +27,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
              "perception.dataset_detection:setup"),
     "manifold": ("build / plot confidence manifolds (vantage manifold build)",
                  "perception.manifold:setup"),
-    "train": ("train a model (vantage train detector --data DIR)",
-              "perception.train_detector:setup"),
+    "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport)",
+             "perception.eval_teleport:setup"),
+    "train": ("train a model: vantage train detector | nav", "perception.cli:setup_train"),
 }
 
 

@@ -1,0 +1,217 @@
+"""``vantage eval --mode teleport``: the paper's Table I with instant viewpoint changes.
+
+Protocol (DESIGN.md): episodes in evaluation worlds never seen in training; a
+random target, a random spawn (bearing, radius) around it at the manifold's
+altitude with the camera aimed at it, kept only where the pipeline triggers —
+the target detected with confidence below ``p_thres`` (and above 0). The
+policy proposes a move from the image; the camera visits the trajectory's
+points a1…a4 and the end (arc at the current radius, then the radial leg),
+detecting at each; the final confidence is the best seen (points that did not
+improve are discarded). Every policy sees the same spawns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.configfile import StrictModel
+
+from .detection import ground_truth_confidence
+from .episodes import Episode, summarize
+from .manifold import viewpoint_pose, visible_box
+from .viewpoints import trajectory
+
+
+class TeleportEvalConfig(StrictModel):
+    world: str = "eval"
+    seeds: tuple[int, ...] = (200, 201, 202, 203, 204)
+    episodes: int = Field(100, ge=1)
+    p_thres: float = Field(0.9, gt=0, le=1)
+    altitude_m: float = 6.0
+    min_radius_m: float = 4.0
+    max_radius_m: float = 60.0
+    max_spawn_tries: int = Field(200, ge=1)
+    seed: int = 0
+    checkpoint: str = "models/ssd_vgg.pt"
+    policies: dict[str, str | None] = {"static": None, "random": None,
+                                       "classification": "models/nav_classification.pt",
+                                       "proposed": "models/nav_proposed.pt"}
+
+
+def confidence_at(world, target, detector, angle, radius, altitude):
+    shot = world.render(viewpoint_pose(target.center_ned_m, angle, radius, altitude),
+                        ground_truth=False)
+    box, _ = visible_box(shot.segmentation, target.body_id)
+    if box is None:
+        return shot.image, 0.0
+    return shot.image, ground_truth_confidence(detector.detect(shot.image), target.cls, box)
+
+
+def spawns(cfg: TeleportEvalConfig, detector, progress=None) -> list[dict]:
+    """Trigger-condition spawns, deterministic in ``cfg.seed``."""
+    from flightsim.world import World
+
+    rng = np.random.default_rng(cfg.seed)
+    per_world = math.ceil(cfg.episodes / len(cfg.seeds))
+    out = []
+    for seed in cfg.seeds:
+        with World.load(cfg.world, seed=seed) as world:
+            got, tries = 0, 0
+            while got < per_world and len(out) < cfg.episodes:
+                tries += 1
+                if tries > cfg.max_spawn_tries * per_world:
+                    raise RuntimeError(f"world {cfg.world}/{seed}: only {got} trigger spawns in "
+                                       f"{tries - 1} tries; the detector is rarely unsure here")
+                k = int(rng.integers(len(world.targets)))
+                ang = float(rng.uniform(0, 2 * math.pi))
+                rad = float(rng.uniform(cfg.min_radius_m, cfg.max_radius_m))
+                _, c0 = confidence_at(world, world.targets[k], detector, ang, rad, cfg.altitude_m)
+                if 0.0 < c0 < cfg.p_thres:
+                    out.append({"world_seed": seed, "target": k, "angle_rad": ang,
+                                "radius_m": rad, "initial": c0})
+                    got += 1
+                    if progress is not None:
+                        progress.update(1)
+    return out
+
+
+def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list) -> list[Episode]:
+    from flightsim.world import World
+
+    eps = []
+    for seed in sorted({s["world_seed"] for s in spawn_list}):
+        with World.load(cfg.world, seed=seed) as world:
+            for s in (s for s in spawn_list if s["world_seed"] == seed):
+                t = world.targets[s["target"]]
+                image, c0 = confidence_at(world, t, detector, s["angle_rad"], s["radius_m"],
+                                          cfg.altitude_m)
+                rot, trans = policy.propose(image)
+                best = c0
+                pts = trajectory(s["angle_rad"], s["radius_m"], rot, trans,
+                                 min_radius_m=cfg.min_radius_m)
+                for a, r in pts:
+                    _, c = confidence_at(world, t, detector, a, r, cfg.altitude_m)
+                    best = max(best, c)
+                path = abs(s["radius_m"] * rot) + abs(pts[-1][1] - s["radius_m"])
+                eps.append(Episode(initial=c0, final=best, path_m=path))
+    return eps
+
+
+def build_policy(name: str, path: str | None, seed: int):
+    from .navigation import RandomPolicy, StaticPolicy
+    from .train_nav import load_policy
+    from .viewpoints import LabelNormalizer
+
+    if name == "static":
+        return StaticPolicy()
+    if name == "random":
+        if path:
+            import torch
+
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+            return RandomPolicy(LabelNormalizer(**blob["normalizer"]), seed)
+        return RandomPolicy(LabelNormalizer(), seed)
+    if path is None or not Path(path).exists():
+        raise ValueError(f"policy {name!r} needs a trained checkpoint, {path!r} not found "
+                         f"(vantage train nav --model {name})")
+    return load_policy(path)
+
+
+def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
+             detector=None, command: str | None = None) -> dict:
+    from tqdm import tqdm
+
+    from .detection import create
+
+    detector = detector or create("ssd-vgg", checkpoint=cfg.checkpoint)
+    bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
+    spawn_list = spawns(cfg, detector, bar)
+    bar.close()
+    table = {}
+    episodes = {}
+    random_ref = cfg.policies.get("proposed")
+    for name, path in cfg.policies.items():
+        policy = build_policy(name, path if name != "random" else random_ref, cfg.seed)
+        eps = run_episodes(cfg, detector, policy, spawn_list)
+        episodes[name] = [asdict(e) for e in eps]
+        table[name] = summarize(eps, cfg.p_thres, cfg.seed)
+    out = Path(out)
+    result = {"mode": "teleport", "config": cfg.model_dump(mode="json"), "table": table,
+              "command": command or " ".join(sys.argv), "spawns": spawn_list,
+              "episodes": episodes}
+    write_text_atomic(out / "teleport.json", json.dumps(result, indent=2))
+    write_text_atomic(out / "teleport.md", markdown_table(table, "teleport"))
+    plot_success_vs_initial(episodes, out / "teleport_success_vs_initial.png")
+    return result
+
+
+def markdown_table(table: dict, mode: str) -> str:
+    lines = [f"### Table I ({mode}, {next(iter(table.values()))['episodes']} episodes per "
+             "method)", "",
+             "| method | success rate | improvement rate | ≥ p_thres | mean path (m) |",
+             "|---|---|---|---|---|"]
+    for name, r in table.items():
+        lo, hi = r["success_rate_ci95"]
+        ilo, ihi = r["improvement_rate_ci95"]
+        lines.append(f"| {name} | {100 * r['success_rate']:.0f} % ({100 * lo:.0f}–"
+                     f"{100 * hi:.0f}) | {100 * r['improvement_rate']:.1f} % ({100 * ilo:.0f}–"
+                     f"{100 * ihi:.0f}) | {100 * r['reached_p_thres']:.0f} % | "
+                     f"{r['mean_path_m']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = np.linspace(0, 0.9, 7)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, eps in episodes.items():
+        ini = np.array([e["initial"] for e in eps])
+        ok = np.array([e["final"] > e["initial"] and e["failed"] is None for e in eps])
+        idx = np.digitize(ini, bins) - 1
+        xs = [(bins[i] + bins[i + 1]) / 2 for i in range(len(bins) - 1) if (idx == i).any()]
+        ys = [ok[idx == i].mean() for i in range(len(bins) - 1) if (idx == i).any()]
+        ax.plot(xs, ys, "o-", label=name)
+    ax.set_xlabel("initial confidence")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def setup(parser: argparse.ArgumentParser):
+    parser.add_argument("--mode", choices=["teleport"], default="teleport",
+                        help="teleport: instant viewpoint changes (the flown mode is issue 8)")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--out", default="out/eval")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-progress", action="store_true")
+
+    def run(args) -> int:
+        from vantage.configfile import validate_mapping
+
+        cfg = validate_mapping(TeleportEvalConfig, {"episodes": args.episodes,
+                                                    "seed": args.seed}, "command line")
+        result = evaluate(cfg, args.out, progress=not args.no_progress,
+                          command="vantage " + " ".join(sys.argv[1:]))
+        print(markdown_table(result["table"], "teleport"))
+        return 0
+
+    return run
