@@ -46,16 +46,11 @@ class SegmentationOracle(Detector):
         return out
 
 
-def test_viewpoint_pose_bearing_and_aim():
-    pose = viewpoint_pose((10.0, 0.0, -0.9), math.pi / 2, 20.0, 6.0)
-    assert pose.pos_ned_m == pytest.approx((10.0, 20.0, -6.0))  # east of the target
-
-
-def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
-    cfg = ManifoldConfig(seeds=(0,), n_angles=8, n_radii=3, min_radius_m=6.0,
-                         max_radius_m=18.0, altitude_m=2.0)
+def oracle_world(monkeypatch, gain: float = 2.0):
+    """The tiny person-and-wall world, served by ``World.load`` for any name and
+    kept open across ``with`` blocks, with the oracle seeing every render."""
     world = World(tiny_world_config([PERSON, WALL]), seed=0)
-    oracle = SegmentationOracle(world)
+    oracle = SegmentationOracle(world, gain)
     real_render = World.render
 
     def render(self, pose, *a, **k):
@@ -64,6 +59,19 @@ def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
 
     monkeypatch.setattr(World, "render", render)
     monkeypatch.setattr(World, "load", classmethod(lambda cls, name, seed=0: world))
+    monkeypatch.setattr(World, "__exit__", lambda self, *exc: None)
+    return world, oracle
+
+
+def test_viewpoint_pose_bearing_and_aim():
+    pose = viewpoint_pose((10.0, 0.0, -0.9), math.pi / 2, 20.0, 6.0)
+    assert pose.pos_ned_m == pytest.approx((10.0, 20.0, -6.0))  # east of the target
+
+
+def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
+    cfg = ManifoldConfig(seeds=(0,), n_angles=8, n_radii=3, min_radius_m=6.0,
+                         max_radius_m=18.0, altitude_m=2.0)
+    world, oracle = oracle_world(monkeypatch)
     out = tmp_path / "m"
     summary = build(cfg, out, progress=False, detector=oracle, command="test")
     assert summary["targets"] == ["w0_t0.npz"]
@@ -137,17 +145,8 @@ def test_nav_training_round_trip(tmp_path, model):
 def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
     from perception.eval_teleport import TeleportEvalConfig, evaluate
 
-    world = World(tiny_world_config([PERSON, WALL]), seed=0)
-    oracle = SegmentationOracle(world, gain=1.0)  # a person fills ~half its box: unsure
-    real_render = World.render
-
-    def render(self, pose, *a, **k):
-        oracle.last = real_render(self, pose, *a, **k)
-        return oracle.last
-
-    monkeypatch.setattr(World, "render", render)
-    monkeypatch.setattr(World, "load", classmethod(lambda cls, name, seed=0: world))
-    monkeypatch.setattr(World, "__exit__", lambda self, *exc: None)
+    # a person fills about half its box: the oracle is unsure, the pipeline triggers
+    world, oracle = oracle_world(monkeypatch, gain=1.0)
     cfg = TeleportEvalConfig(seeds=(0,), episodes=6, altitude_m=2.0, min_radius_m=5.0,
                              max_radius_m=15.0, policies={"static": None, "random": None})
     result = evaluate(cfg, tmp_path, progress=False, detector=oracle, command="test")
