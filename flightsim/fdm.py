@@ -167,6 +167,26 @@ class F450:
                 raise RuntimeError("JSBSim rejected the initial conditions")
         self.set_motors(0.0, 0.0, 0.0, 0.0)
 
+    def place(self, pos_ned_m: tuple[float, float, float], yaw_rad: float) -> None:
+        """Put the vehicle at rest at ``pos_ned_m`` with heading ``yaw_rad``, level,
+        through JSBSim's initial conditions (the teleport API; time is not reset)."""
+        n, e, d = (float(c) for c in pos_ned_m)
+        if not all(math.isfinite(c) for c in (n, e, d, yaw_rad)):
+            raise ValueError(f"teleport target must be finite, got {pos_ned_m}, {yaw_rad}")
+        d = min(d, -GEAR_HEIGHT_M)  # never below the ground
+        fdm = self._fdm
+        lat, lon, alt = self.frame.to_geodetic(n, e, d)
+        fdm["ic/lat-geod-deg"] = lat
+        fdm["ic/long-gc-deg"] = lon
+        fdm["ic/h-agl-ft"] = (alt - self.config.home.alt_m) * M_S_TO_FPS
+        fdm["ic/psi-true-deg"] = math.degrees(yaw_rad) % 360.0
+        for key in ("ic/u-fps", "ic/v-fps", "ic/w-fps", "ic/p-rad_sec", "ic/q-rad_sec",
+                    "ic/r-rad_sec", "ic/phi-deg", "ic/theta-deg"):
+            fdm[key] = 0.0
+        with _quiet_stdout():
+            if not fdm.run_ic():
+                raise RuntimeError("JSBSim rejected the teleport initial conditions")
+
     def _apply_wind(self) -> None:
         fdm = self._fdm
         w = self.config.wind

@@ -192,6 +192,22 @@ class Simulation:
         self._step = k
         self.energy_j = energy
 
+    def advance_clock(self, n: int = 1) -> None:
+        """Advance the clock ``n`` physics steps without stepping the FDM (teleport mode)."""
+        if n < 0:
+            raise ValueError(f"n must be >= 0, got {n}")
+        self._step += n
+
+    def teleport(self, pos_ned_m: Vec3, yaw_rad: float = 0.0) -> None:
+        """Place the vehicle at rest at ``pos_ned_m`` (NED, m), level, heading ``yaw_rad``.
+
+        For the dataset tools: the FDM is re-initialised there (JSBSim initial
+        conditions) and the controller's memory cleared; the clock keeps running.
+        """
+        self.fdm.place(pos_ned_m, yaw_rad)
+        self.pos_ctl.reset()
+        self.rate_ctl.reset()
+
     def _position_update(self, sp: Setpoint, q: Quat, dt: float) -> None:
         fdm = self.fdm
         pos = fdm.pos_ned_m()

@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
     "demo": ("fly the main user journey end to end and report it", "vantage.demo:setup"),
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
+    "sim": ("run the simulated vehicle as a PX4-compatible MAVLink autopilot",
+            "flightsim.sitl:setup"),
 }
 
 
