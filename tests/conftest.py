@@ -1,0 +1,94 @@
+"""Shared fixtures: an in-process SITL with a pymavlink client on free ports."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Harness:
+    """A :class:`flightsim.sitl.Sitl` stepped by the test, and a pymavlink client
+    on its API link. ``pump(seconds, until)`` advances sim time tick by tick and
+    feeds the client everything that arrived; nothing runs in the background."""
+
+    def __init__(self, **options):
+        from pymavlink import mavutil
+
+        from flightsim.sitl import Sitl, SitlOptions
+
+        self.api_target = free_udp_port()
+        opts = dict(speed_factor=0, api_port=free_udp_port(), gcs_port=free_udp_port(),
+                    api_target=self.api_target, gcs_target=0)
+        opts.update(options)
+        self.sitl = Sitl(SitlOptions(**opts))
+        self.sim = self.sitl.sim
+        self.commander = self.sitl.commander
+        self.endpoint = self.sitl.endpoint
+        self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.api_target}",
+                                                 source_system=255, source_component=190)
+        self.mav = self.client.mav
+        self.received: list = []
+        self.keep = False
+
+    def pump(self, seconds: float, until=None):
+        """Run ``seconds`` of sim time; return the first message for which
+        ``until(msg)`` is true (None if none came)."""
+        end_us = self.sim.time_us + int(seconds * 1e6)
+        while self.sim.time_us < end_us:
+            self.sitl.tick()
+            while True:
+                m = self.client.recv_match(blocking=False)
+                if m is None:
+                    break
+                if self.keep:
+                    self.received.append(m)
+                if until is not None and until(m):
+                    return m
+        return None
+
+    def wait(self, msg_type: str, seconds: float = 2.0, cond=None):
+        return self.pump(seconds, lambda m: m.get_type() == msg_type and (cond is None
+                                                                           or cond(m)))
+
+    def command(self, command: int, *params, seconds: float = 2.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, command, 0, *p)
+        return self.wait("COMMAND_ACK", seconds, lambda m: m.command == command)
+
+    def close(self):
+        self.client.close()
+        self.sitl.close()
+
+
+@pytest.fixture
+def harness():
+    h = Harness()
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+@pytest.fixture
+def make_harness():
+    made = []
+
+    def make(**options):
+        h = Harness(**options)
+        made.append(h)
+        return h
+
+    try:
+        yield make
+    finally:
+        for h in made:
+            h.close()

@@ -1,0 +1,211 @@
+"""The commander in-process: modes, transitions, failsafes, all in sim time."""
+
+import math
+
+import pytest
+
+from flightsim.commander import Commander, Result
+from flightsim.control import Setpoint
+from flightsim.px4_modes import FlightMode
+from flightsim.sim import Simulation
+
+
+def make():
+    sim = Simulation()
+    return sim, Commander(sim)
+
+
+def run(sim, cmd, seconds, each=None):
+    for _ in range(int(round(seconds * 100))):
+        if each is not None:
+            each()
+        cmd.update()
+        sim.step(5)
+
+
+def texts(cmd):
+    out = [t for _, t in cmd.messages]
+    cmd.messages.clear()
+    return out
+
+
+def flying(alt=5.0):
+    sim, cmd = make()
+    cmd.params.set("MIS_TAKEOFF_ALT", alt)
+    assert cmd.arm().ok and cmd.takeoff().ok
+    run(sim, cmd, alt / 1.5 + 3)
+    assert cmd.mode == FlightMode.HOLD and not cmd.landed
+    return sim, cmd
+
+
+# (mode requested, allowed when landed and disarmed, allowed when flying) — PX4 without RC
+TRANSITIONS = [
+    (FlightMode.MANUAL, False, False),
+    (FlightMode.ALTCTL, False, False),
+    (FlightMode.POSCTL, False, False),
+    (FlightMode.STABILIZED, False, False),
+    (FlightMode.ACRO, False, False),
+    (FlightMode.OFFBOARD, False, False),  # no setpoint stream
+    (FlightMode.MISSION, False, False),  # no mission
+    (FlightMode.ORBIT, False, False),  # only through DO_ORBIT
+    (FlightMode.HOLD, True, True),
+    (FlightMode.LAND, True, True),
+    (FlightMode.RTL, True, True),
+    (FlightMode.TAKEOFF, True, True),
+]
+
+
+@pytest.mark.parametrize("mode,on_ground,in_air", TRANSITIONS)
+def test_mode_transition_table(mode, on_ground, in_air):
+    sim, cmd = make()
+    cmd.update()
+    start = cmd.mode
+    v = cmd.set_mode(mode)
+    assert v.ok is on_ground or mode == start, v
+    if not v.ok:
+        assert v.result == Result.DENIED and cmd.mode == start
+        assert any("not possible" in t for t in texts(cmd))
+
+
+@pytest.fixture(scope="module")
+def airborne():
+    return flying(4.0)
+
+
+@pytest.mark.parametrize("mode,on_ground,in_air", TRANSITIONS)
+def test_mode_transition_table_in_air(airborne, mode, on_ground, in_air):
+    sim, cmd = airborne
+    cmd.set_mode(FlightMode.HOLD)
+    v = cmd.set_mode(mode)
+    assert v.ok is in_air, v
+    if v.ok:
+        assert cmd.mode == mode
+    else:
+        assert cmd.mode == FlightMode.HOLD
+    cmd.set_mode(FlightMode.HOLD)
+    run(sim, cmd, 0.1)
+
+
+def test_offboard_needs_one_second_of_setpoints_then_engages():
+    sim, cmd = flying()
+    sp = Setpoint.position(3.0, 0.0, -5.0)
+    run(sim, cmd, 0.5, lambda: cmd.offboard_setpoint(sp))
+    assert not cmd.set_mode(FlightMode.OFFBOARD).ok
+    run(sim, cmd, 0.6, lambda: cmd.offboard_setpoint(sp))
+    assert cmd.set_mode(FlightMode.OFFBOARD).ok
+    run(sim, cmd, 8.0, lambda: cmd.offboard_setpoint(sp))
+    assert math.dist(cmd.state.pos_ned_m, sp.pos_ned_m) < 0.3
+
+
+def test_offboard_loss_holds_after_com_of_loss_t_then_does_com_obl_rc_act():
+    sim, cmd = flying()
+    cmd.params.set("COM_OBL_RC_ACT", 4)  # Land
+    cmd.params.set("COM_OF_LOSS_T", 0.5)
+    sp = Setpoint.position(0.0, 0.0, -5.0)
+    run(sim, cmd, 1.2, lambda: cmd.offboard_setpoint(sp))
+    assert cmd.set_mode(FlightMode.OFFBOARD).ok
+    run(sim, cmd, 0.5, lambda: cmd.offboard_setpoint(sp))
+    t_last = cmd.offboard.last_us
+    texts(cmd)
+    while cmd.mode == FlightMode.OFFBOARD:
+        run(sim, cmd, 0.01)
+    assert cmd.mode == FlightMode.HOLD
+    assert 0.5 <= (sim.time_us - t_last) * 1e-6 <= 0.52  # COM_OF_LOSS_T in sim time
+    assert any("offboard control lost" in t for t in texts(cmd))
+    t_hold = sim.time_us
+    while cmd.mode == FlightMode.HOLD:
+        run(sim, cmd, 0.01)
+    assert cmd.mode == FlightMode.LAND
+    assert (sim.time_us - t_hold) * 1e-6 == pytest.approx(cmd.params["COM_FAIL_ACT_T"], abs=0.02)
+
+
+def test_prearm_check_refuses_low_battery_unless_forced():
+    sim, cmd = make()
+    sim.energy_j = 0.99 * 5.0 * 3600 * 11.1
+    v = cmd.arm()
+    assert v.result == Result.DENIED and "battery" in v.reason and not cmd.armed
+    assert cmd.arm(force=True).ok and cmd.armed
+
+
+def test_auto_disarm_preflight_and_after_landing():
+    sim, cmd = make()
+    cmd.params.set("COM_DISARM_PRFLT", 3.0)
+    cmd.arm()
+    run(sim, cmd, 2.9)
+    assert cmd.armed
+    run(sim, cmd, 0.2)
+    assert not cmd.armed and any("preflight" in t for t in texts(cmd))
+
+    sim, cmd = flying(3.0)
+    assert cmd.land().ok
+    while not cmd.landed:
+        run(sim, cmd, 0.05)
+    landed_at = sim.time_s
+    while cmd.armed:
+        run(sim, cmd, 0.05)
+    assert sim.time_s - landed_at == pytest.approx(2.0, abs=0.06)  # COM_DISARM_LAND
+
+
+def test_disarm_in_air_refused_unless_forced():
+    sim, cmd = flying(3.0)
+    assert cmd.disarm().result == Result.DENIED and cmd.armed
+    assert cmd.disarm(force=True).ok and not cmd.armed
+
+
+def test_geofence_breach_returns_home():
+    sim, cmd = flying(4.0)
+    cmd.params.set("GF_MAX_HOR_DIST", 6.0)
+    cmd.params.set("GF_ACTION", 3)
+    cmd.params.set("RTL_RETURN_ALT", 5.0)
+    assert cmd.reposition((10.0, 0.0, -4.0)).ok
+    run(sim, cmd, 6.0)
+    assert cmd.mode == FlightMode.RTL
+    assert any("Geofence" in t for t in texts(cmd))
+
+
+def test_data_link_loss_action():
+    sim, cmd = flying(3.0)
+    cmd.params.set("NAV_DLL_ACT", 3)  # Land
+    cmd.params.set("COM_DL_LOSS_T", 5)
+    cmd.link_heartbeat()
+    run(sim, cmd, 4.9)
+    assert cmd.mode == FlightMode.HOLD
+    run(sim, cmd, 0.3)
+    assert cmd.mode == FlightMode.LAND and any("data link" in t for t in texts(cmd))
+
+
+def test_collision_ends_the_flight_as_a_crash():
+    sim, cmd = flying(3.0)
+    cmd.report_collision("hit tree_3")
+    assert not cmd.armed and cmd.crashed and cmd.collisions == 1
+    assert any("Collision: hit tree_3" in t for t in texts(cmd))
+
+
+def test_orbit_limits_and_centripetal_cap():
+    sim, cmd = flying(4.0)
+    assert cmd.orbit_start((0, 0, -4), 0.5, 1.0, 0).result == Result.DENIED
+    assert cmd.orbit_start((0, 0, -4), 5000.0, 1.0, 0).result == Result.DENIED
+    assert cmd.orbit_start((0, 0, -4), 2.0, 10.0, 0).ok
+    assert cmd.orbit.speed_m_s == pytest.approx(2.0)  # sqrt(2 m/s^2 * 2 m)
+
+
+def test_gimbal_pitch_clamped():
+    sim, cmd = make()
+    cmd.set_gimbal(math.radians(-120), None)
+    assert cmd.gimbal_pitch_rad == pytest.approx(math.radians(-90))
+    cmd.set_gimbal(math.radians(45), None)
+    assert cmd.gimbal_pitch_rad == pytest.approx(math.radians(30))
+    cmd.set_gimbal(math.nan, None)
+    assert cmd.gimbal_pitch_rad == pytest.approx(math.radians(30))
+
+
+def test_teleport_mode_places_the_vehicle_without_flying():
+    sim = Simulation()
+    cmd = Commander(sim, teleport=True)
+    cmd.offboard_setpoint(Setpoint.position(12.0, -4.0, -20.0, yaw_rad=1.0))
+    cmd.update()
+    sim.advance_clock(5)
+    s = sim.state()
+    assert math.dist(s.pos_ned_m, (12.0, -4.0, -20.0)) < 0.01
+    assert s.yaw_rad == pytest.approx(1.0, abs=1e-6)
+    assert sim.time_us == 10_000
