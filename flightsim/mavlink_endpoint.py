@@ -692,6 +692,8 @@ class MavlinkEndpoint:
         interval = p[1]
         if not math.isfinite(interval):
             return Verdict(Result.DENIED)
+        if name == "HEARTBEAT" and interval < 0:
+            return Verdict(Result.DENIED, "the heartbeat keeps the link alive")
         if interval == 0:
             link.intervals_us[name] = link.default_intervals_us[name]
         elif interval < 0:
@@ -702,13 +704,12 @@ class MavlinkEndpoint:
         return Verdict(Result.ACCEPTED)
 
     def _cmd_get_message_interval(self, link, p, frame, m) -> Verdict:
-        name = telemetry.STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
-        if name is None:
-            interval = 0
-        else:
-            interval = link.intervals_us[name]
-        self._send(link, self._encoder.message_interval_encode(int(p[0]) if math.isfinite(p[0])
-                                                               else 0, interval))
+        if not (math.isfinite(p[0]) and 0 <= p[0] <= 65535):
+            return Verdict(Result.DENIED, "message id out of range")
+        msg_id = int(p[0])
+        name = telemetry.STREAM_BY_ID.get(msg_id)
+        interval = 0 if name is None else link.intervals_us[name]
+        self._send(link, self._encoder.message_interval_encode(msg_id, interval))
         return Verdict(Result.ACCEPTED)
 
     def _cmd_request_message(self, link, p, frame, m) -> Verdict:

@@ -34,10 +34,14 @@ class Harness:
         self.commander = self.sitl.commander
         self.endpoint = self.sitl.endpoint
         self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.api_target}",
-                                                 source_system=255, source_component=190)
+                                                 source_system=255, source_component=190,
+                                                 dialect="common")
         self.mav = self.client.mav
         self.received: list = []
         self.keep = False
+        # a udpin client answers whoever it last heard from: wait for the vehicle
+        if self.wait("HEARTBEAT", 1.5) is None:
+            raise RuntimeError("no heartbeat from the in-process vehicle")
 
     def pump(self, seconds: float, until=None):
         """Run ``seconds`` of sim time; return the first message for which
