@@ -392,3 +392,22 @@ def test_tlog_is_readable_by_pymavlink(make_harness, tmp_path):
         types[m.get_type()] = types.get(m.get_type(), 0) + 1
     assert types.get("HEARTBEAT", 0) >= 1 and types.get("COMMAND_ACK", 0) == 1
     assert types.get("COMMAND_LONG", 0) == 1  # what came in is logged too
+
+
+def test_instance_shifts_ports_sysid_and_uid():
+    from flightsim.sitl import Sitl, SitlOptions
+
+    a = Sitl(SitlOptions(instance=150, speed_factor=0))
+    try:
+        api, gcs = a.endpoint.links
+        assert api.sock.getsockname()[1] == 14580 + 150 and api.target == ("127.0.0.1", 14690)
+        assert gcs.sock.getsockname()[1] == 18570 + 150 and gcs.target == ("127.0.0.1", 14550)
+        assert a.endpoint.sysid == 151 and api.tx.srcSystem == 151
+        uid_a = a.endpoint.autopilot_version().uid
+    finally:
+        a.close()
+    b = Sitl(SitlOptions(instance=151, speed_factor=0))
+    try:
+        assert b.endpoint.autopilot_version().uid != uid_a
+    finally:
+        b.close()
