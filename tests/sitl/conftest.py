@@ -62,12 +62,14 @@ class Client:
         self.reached: list[int] = []
         self.stream = None  # callable sent at 20 Hz wall while waiting
         self._last_stream = 0.0
+        self.last_stream_sim_s = 0.0
         self._last_hb = 0.0
 
     def _pump_once(self, timeout: float = 0.01):
         now = time.monotonic()
         if self.stream is not None and now - self._last_stream >= 0.05:
             self._last_stream = now
+            self.last_stream_sim_s = self.sim_s
             self.stream()
         if now - self._last_hb >= 1.0 and "HEARTBEAT" in self.last:
             self._last_hb = now

@@ -108,12 +108,13 @@ def test_offboard_loss_failsafe_timing_in_sim_time(sitl, speed_factor):
     beats = c.sample("HEARTBEAT", 2.0, lambda m: m.custom_mode)
     assert beats and all(b == 6 << 16 for b in beats)  # the stream kept offboard alive
     c.stream = None
-    t_stop_sim, t_stop_wall = c.sim_s, time.monotonic()
+    t_stop_sim, t_stop_wall = c.last_stream_sim_s, time.monotonic()
     lost = c.wait_type("STATUSTEXT", 5.0, lambda m: "offboard control lost" in m.text)
     assert lost is not None
     dt_wall = time.monotonic() - t_stop_wall
     dt_sim = c.texts[-1][0] - t_stop_sim
     assert c.wait(mode_is(AUTO, 3), 2.0) is not None  # Hold
-    # the STATUSTEXT's sim time is that of the last stamped message before it (<= 10 ms)
-    assert 0.9 <= dt_sim <= 1.15, dt_sim
+    # sim times as the client saw them: of the last setpoint sent, and of the last
+    # stamped message before the STATUSTEXT (each within a tick or two)
+    assert 0.95 <= dt_sim <= 1.15, dt_sim
     assert 0.7 / speed_factor < dt_wall < 1.3 / speed_factor + 0.1, dt_wall
