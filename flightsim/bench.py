@@ -4,11 +4,25 @@
 controller), flying a take-off and a square; ``raw_jsbsim_rtf`` is bare JSBSim
 F450 stepping at the same rate with the four motor commands written every step
 and nothing else, measured in the same run; ``ratio = rtf / raw_jsbsim_rtf``.
+
+``rtf_mavlink`` is the real-time factor of the whole ``vantage sim`` loop
+(commander + FDM + controller + MAVLink endpoint) running as fast as possible
+while it streams telemetry at PX4's rates (onboard rates on the API link,
+normal rates on the GCS link) to a connected pymavlink client in another
+process, which decodes every message and sends heartbeats; the vehicle takes
+off and orbits. ``mavlink_msgs_per_sim_s`` is what the endpoint sent per
+simulated second, ``client_received`` what the client decoded.
 """
 
 from __future__ import annotations
 
+import json
 import platform
+import select
+import signal
+import socket
+import subprocess
+import sys
 import time
 
 import jsbsim
@@ -55,6 +69,91 @@ def _square_mission(sim: Simulation, seconds: float) -> None:
         i += 1
 
 
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _client_main(ports: list[int]) -> None:
+    """The benchmark's MAVLink client: decode everything on ``ports``, heartbeat at
+    1 Hz, print the counts as JSON on SIGTERM."""
+    from pymavlink import mavutil
+
+    conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{p}", source_system=255,
+                                        source_component=190, dialect="common") for p in ports]
+    counts = {"messages": 0}
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    print("ready", flush=True)
+    last_hb = 0.0
+    socks = {c.port.fileno(): c for c in conns}
+    while not stop:
+        try:
+            r, _, _ = select.select(list(socks), [], [], 0.1)
+        except InterruptedError:
+            continue
+        for fd in r:
+            c = socks[fd]
+            while True:
+                m = c.recv_msg()
+                if m is None:
+                    break
+                counts["messages"] += 1
+        now = time.monotonic()
+        if now - last_hb > 1.0 and counts["messages"]:
+            last_hb = now
+            for c in conns:
+                c.mav.heartbeat_send(6, 8, 0, 0, 0)
+    print(json.dumps(counts), flush=True)
+
+
+def mavlink_rtf(seconds: float, physics_hz: int) -> dict:
+    """``vantage sim``'s loop as fast as possible, streaming to a client process."""
+    from .sitl import Sitl, SitlOptions
+
+    ports = [_free_udp_port(), _free_udp_port()]
+    client = subprocess.Popen([sys.executable, "-m", "flightsim.bench", "--client",
+                               *map(str, ports)], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    sitl = None
+    try:
+        if client.stdout.readline().strip() != "ready":
+            raise RuntimeError("benchmark client did not start")
+        opts = SitlOptions(speed_factor=0, api_port=_free_udp_port(), gcs_port=_free_udp_port(),
+                           api_target=ports[0], gcs_target=ports[1])
+        sitl = Sitl(opts, VehicleConfig(physics_hz=physics_hz))
+        wall_end = time.monotonic() + 10.0
+        while sitl.endpoint.counters.messages == 0:  # connected: the client's heartbeat came
+            sitl.run(0.1)
+            time.sleep(0.01)
+            if time.monotonic() > wall_end:
+                raise RuntimeError("benchmark client never answered")
+        c = sitl.commander
+        c.params.set("MIS_TAKEOFF_ALT", 10.0)
+        sent0, sim0 = sitl.endpoint.counters.sent, sitl.sim.time_s
+        t0 = time.perf_counter()
+        c.arm()
+        c.takeoff()
+        sitl.run(min(12.0, seconds / 2))
+        c.orbit_start((10.0, 0.0, -10.0), 10.0, 4.0, 0)
+        sitl.run(seconds - (sitl.sim.time_s - sim0))
+        wall = time.perf_counter() - t0
+        sim_s = sitl.sim.time_s - sim0
+        sent = sitl.endpoint.counters.sent - sent0
+    finally:
+        if sitl is not None:
+            sitl.close()
+        if client.poll() is None:
+            client.send_signal(signal.SIGTERM)
+        out, _ = client.communicate(timeout=10)
+    received = json.loads(out.strip().splitlines()[-1])["messages"] if out.strip() else 0
+    return {"rtf_mavlink": sim_s / wall, "mavlink_msgs_per_sim_s": sent / sim_s,
+            "client_received": received, "mavlink_sim_s": sim_s}
+
+
 def bench_sim(seconds: float = 120.0, physics_hz: int = 500, repeats: int = 3) -> dict:
     """Measure the sim's real-time factor against bare JSBSim, best of ``repeats``."""
     config = VehicleConfig(physics_hz=physics_hz)
@@ -68,6 +167,8 @@ def bench_sim(seconds: float = 120.0, physics_hz: int = 500, repeats: int = 3) -
         rtf = sim.time_s / wall
         if best is None or rtf / raw > best["ratio"]:
             best = {"rtf": rtf, "raw_jsbsim_rtf": raw, "ratio": rtf / raw, "wall_s": wall}
+    mav = max((mavlink_rtf(seconds, physics_hz) for _ in range(repeats)),
+              key=lambda r: r["rtf_mavlink"])
     return {
         "bench": "sim",
         "physics_hz": physics_hz,
@@ -76,8 +177,16 @@ def bench_sim(seconds: float = 120.0, physics_hz: int = 500, repeats: int = 3) -
         "rtf": round(best["rtf"], 1),
         "raw_jsbsim_rtf": round(best["raw_jsbsim_rtf"], 1),
         "ratio": round(best["ratio"], 3),
+        "rtf_mavlink": round(mav["rtf_mavlink"], 1),
+        "mavlink_msgs_per_sim_s": round(mav["mavlink_msgs_per_sim_s"], 1),
+        "mavlink_client_received": mav["client_received"],
         "repeats": repeats,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
         "python": platform.python_version(),
         "jsbsim": jsbsim.__version__,
     }
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 2 and sys.argv[1] == "--client":
+        _client_main([int(p) for p in sys.argv[2:]])

@@ -35,6 +35,7 @@ from .navigator import (
     Takeoff,
     orbit_speed_limit,
 )
+from .offboard import MAX_DISTANCE_M, MAX_HEIGHT_M
 from .params import ParamTable
 from .px4_modes import FlightMode
 from .sim import Simulation, VehicleState
@@ -385,6 +386,9 @@ class Commander:
         """MAV_CMD_DO_REPOSITION: fly to ``target`` and hold there (AUTO.LOITER)."""
         if not all(math.isfinite(c) for c in target_ned_m):
             return self._refuse("Reposition denied: target not finite")
+        n, e, d = target_ned_m
+        if math.hypot(n, e) > MAX_DISTANCE_M or -d > MAX_HEIGHT_M:
+            return self._refuse("Reposition denied: target outside the envelope")
         if self.teleport_mode:
             self.teleport(target_ned_m, yaw_rad)
             return ACCEPTED

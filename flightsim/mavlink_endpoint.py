@@ -379,6 +379,10 @@ class MavlinkEndpoint:
         handler = COMMANDS.get(command)
         if handler is None:
             verdict = Verdict(Result.UNSUPPORTED)
+        elif any(math.isinf(v) for v in p):
+            # NaN means "unset" in MAVLink; an infinity is never a valid argument
+            self.commander.say(4, f"Command {command} rejected: infinite parameter")
+            verdict = Verdict(Result.DENIED, "infinite parameter")
         else:
             try:
                 verdict = handler(self, link, p, frame, m)

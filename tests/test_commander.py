@@ -209,3 +209,90 @@ def test_teleport_mode_places_the_vehicle_without_flying():
     assert math.dist(s.pos_ned_m, (12.0, -4.0, -20.0)) < 0.01
     assert s.yaw_rad == pytest.approx(1.0, abs=1e-6)
     assert sim.time_us == 10_000
+
+
+def _item(seq, cmd, n=None, e=None, rel_alt=0.0, p1=0.0, frame=6):
+    from flightsim.mission import MissionItem
+
+    home = Simulation().fdm.frame if not hasattr(_item, "home") else _item.home
+    _item.home = home
+    if n is None:
+        x = y = 0
+    else:
+        lat, lon, _ = home.to_geodetic(n, e, 0.0)
+        x, y = round(lat * 1e7), round(lon * 1e7)
+    return MissionItem(seq, frame, cmd, 0, 1, p1, 0.0, 0.0, math.nan, x, y, rel_alt)
+
+
+def test_mission_takeoff_waypoint_loiter_time_land_then_disarm():
+    sim, cmd = make()
+    cmd.set_mission([_item(0, 22, rel_alt=4.0), _item(1, 16, 8.0, 0.0, 4.0),
+                     _item(2, 19, 8.0, 6.0, 5.0, p1=3.0), _item(3, 21, 0.0, 6.0)])
+    assert cmd.set_mode(FlightMode.MISSION).ok and cmd.arm().ok
+    reached_at = {}
+    for _ in range(6000):
+        run(sim, cmd, 0.01)
+        while cmd.mission_reached:
+            reached_at[cmd.mission_reached.popleft()] = sim.time_s
+        if not cmd.armed:
+            break
+    assert sorted(reached_at) == [0, 1, 2, 3]
+    p = cmd.state.pos_ned_m
+    assert math.hypot(p[0] - 0.0, p[1] - 6.0) < 1.0 and cmd.landed and not cmd.armed
+    assert cmd.mission_finished
+    # NAV_LOITER_TIME held its 3 s: item 2 completes >= 3 s after the vehicle got there
+    assert reached_at[2] - reached_at[1] >= 3.0 + 6.0 / cmd.params["MPC_XY_CRUISE"]
+
+
+def test_mission_return_to_launch_item_lands_at_home():
+    sim, cmd = make()
+    cmd.params.set("RTL_RETURN_ALT", 6.0)
+    cmd.set_mission([_item(0, 22, rel_alt=4.0), _item(1, 16, 10.0, 5.0, 4.0), _item(2, 20)])
+    assert cmd.set_mode(FlightMode.MISSION).ok and cmd.arm().ok
+    max_alt = 0.0
+    for _ in range(8000):
+        run(sim, cmd, 0.01)
+        max_alt = max(max_alt, -cmd.state.pos_ned_m[2])
+        if not cmd.armed:
+            break
+    p = cmd.state.pos_ned_m
+    assert math.hypot(p[0], p[1]) < 1.0 and not cmd.armed
+    assert max_alt == pytest.approx(6.0, abs=0.4)  # climbed to RTL_RETURN_ALT first
+
+
+def test_rtl_mode_returns_and_lands():
+    sim, cmd = flying(4.0)
+    cmd.params.set("RTL_RETURN_ALT", 5.0)
+    assert cmd.reposition((8.0, -6.0, -4.0)).ok
+    run(sim, cmd, 6.0)
+    assert cmd.return_to_launch().ok
+    for _ in range(4000):
+        run(sim, cmd, 0.01)
+        if cmd.landed:
+            break
+    assert math.hypot(*cmd.state.pos_ned_m[:2]) < 1.0
+
+
+def test_reposition_refuses_out_of_envelope_and_keeps_holding():
+    sim, cmd = flying(3.0)
+    assert cmd.reposition((50_000.0, 0.0, -5.0)).result == Result.DENIED
+    assert cmd.reposition((0.0, 0.0, math.nan)).result == Result.DENIED
+    assert cmd.mode == FlightMode.HOLD
+
+
+def test_step_observers_run_every_tick_at_a_fixed_sim_rate():
+    from flightsim.sitl import Sitl, SitlOptions
+
+    seen = []
+
+    class Probe:
+        def on_step(self, sim, commander):
+            seen.append(sim.time_us)
+
+    s = Sitl(SitlOptions(speed_factor=0, api_port=0, gcs_port=0, api_target=0, gcs_target=0))
+    try:
+        s.add_observer(Probe())
+        s.run(0.5)
+    finally:
+        s.close()
+    assert len(seen) == 50 and all(b - a == 10_000 for a, b in zip(seen, seen[1:], strict=False))

@@ -411,3 +411,38 @@ def test_instance_shifts_ports_sysid_and_uid():
         assert b.endpoint.autopilot_version().uid != uid_a
     finally:
         b.close()
+
+
+def test_collision_is_visible_in_telemetry(harness):
+    harness.commander.report_collision("car_2")
+    harness.keep = True
+    harness.pump(1.1)
+    texts = [m.text for m in harness.received if m.get_type() == "STATUSTEXT"]
+    assert "Collision: car_2" in texts
+    nv = [m for m in harness.received if m.get_type() == "NAMED_VALUE_INT"][-1]
+    assert nv.name == "collisions" and nv.value == 1
+    hb = [m for m in harness.received if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.system_status == mavlink.MAV_STATE_EMERGENCY
+
+
+def test_infinite_command_parameters_denied_and_reposition_flies(harness):
+    h = harness
+    assert h.command(400, 1).result == 0
+    h.commander.params.set("MIS_TAKEOFF_ALT", 5.0)
+    assert h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    h.pump(7.0)
+    assert h.command(34, math.inf, 1.0).result == mavlink.MAV_RESULT_DENIED
+    assert h.commander.mode == FlightMode.HOLD
+    home = h.sim.fdm.frame
+    lat, lon, _ = home.to_geodetic(6.0, 3.0, 0.0)
+    h.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 192, 0, 0, -1, 1, 0,
+                           math.nan, round(lat * 1e7), round(lon * 1e7), 7.0)
+    assert h.wait("COMMAND_ACK", 1.0, lambda m: m.command == 192).result == 0
+    h.pump(8.0)
+    assert math.dist(h.commander.state.pos_ned_m, (6.0, 3.0, -7.0)) < 0.3
+    # a reposition 50 km away is out of the envelope: denied, still holding there
+    far_lat, far_lon, _ = home.to_geodetic(50_000.0, 0.0, 0.0)
+    assert h.command(192, -1, 1, 0, math.nan, far_lat, far_lon, home.alt_m + 7).result == \
+        mavlink.MAV_RESULT_DENIED
+    h.pump(1.0)
+    assert math.dist(h.commander.state.pos_ned_m, (6.0, 3.0, -7.0)) < 0.3
