@@ -11,32 +11,39 @@ It never steps the vehicle: the SITL loop calls :meth:`poll` (read and
 handle) and :meth:`send_due` (telemetry whose sim time has come) between
 physics chunks. :meth:`handle_datagram` is the same path without a socket,
 used by the fuzz test.
+
+Sockets, signing and the ``.tlog`` live in :mod:`flightsim.mavlink_wire`, the
+mission protocol in :mod:`flightsim.mavlink_mission`, the messages themselves
+in :mod:`flightsim.telemetry`, unit conversions in :mod:`flightsim.mavlink_units`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import socket
-import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import telemetry
 from .commander import Commander, Result, Verdict
+from .mavlink_mission import MissionProtocolMixin
 from .mavlink_units import (
     INT32_MAX,
-    deg_to_dege7,
     dege7_to_deg,
     int32_to_param_float,
     param_float_to_int32,
 )
-from .mission import FRAMES_INT, MissionError, MissionItem, validate_item
+from .mavlink_wire import (  # noqa: F401 - re-exported: the endpoint's public surface
+    Link,
+    MAVLink_protocol_version_message,
+    TlogWriter,
+    load_signing_key,
+    px4_links,
+)
 from .offboard import global_int_setpoint, local_ned_setpoint
 from .params import ParamError
 from .px4_modes import FlightMode, mode_from_custom_mode, mode_from_main_sub
@@ -51,70 +58,7 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-MISSION_RETRY_US = 1_500_000
-MISSION_MAX_RETRIES = 5
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01, MAVLink signing timestamps count 10 µs from here
 MAX_DATAGRAMS_PER_POLL = 2000
-
-
-class MAVLink_protocol_version_message(mavlink.MAVLink_message):
-    """PROTOCOL_VERSION (300): in MAVLink's minimal.xml but not in pymavlink's
-    generated ``common`` dialect, so it is declared here the way pymavlink does."""
-
-    id = 300
-    msgname = "PROTOCOL_VERSION"
-    fieldnames = ["version", "min_version", "max_version", "spec_version_hash",
-                  "library_version_hash"]
-    ordered_fieldnames = fieldnames
-    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: dict = {}
-    fieldenums_by_name: dict = {}
-    fieldunits_by_name: dict = {}
-    native_format = bytearray(b"<HHHBB")
-    orders = [0, 1, 2, 3, 4]
-    lengths = [1, 1, 1, 8, 8]
-    array_lengths = [0, 0, 0, 8, 8]
-    crc_extra = 217
-    unpacker = struct.Struct("<HHH8B8B")
-    instance_field = None
-    instance_offset = -1
-
-    def __init__(self, version, min_version, max_version, spec_version_hash,
-                 library_version_hash):
-        mavlink.MAVLink_message.__init__(self, 300, "PROTOCOL_VERSION")
-        self._fieldnames = self.fieldnames
-        self._instance_field = None
-        self._instance_offset = -1
-        self.version = version
-        self.min_version = min_version
-        self.max_version = max_version
-        self.spec_version_hash = spec_version_hash
-        self.library_version_hash = library_version_hash
-
-    def pack(self, mav, force_mavlink1=False):
-        payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
-                                     *self.spec_version_hash, *self.library_version_hash)
-        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-
-
-mavlink.mavlink_map.setdefault(300, MAVLink_protocol_version_message)
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """A 32-byte MAVLink signing key from a file: 64 hex digits, 32 raw bytes, or
-    a passphrase (SHA-256 of the stripped text, as MAVProxy's ``signing setup``)."""
-    data = Path(path).read_bytes()
-    text = data.strip()
-    try:
-        if len(text) == 64:
-            return bytes.fromhex(text.decode("ascii"))
-    except (ValueError, UnicodeDecodeError):
-        pass
-    if len(data) == 32:
-        return data
-    if not text:
-        raise ValueError(f"signing key file {path} is empty")
-    return hashlib.sha256(text).digest()
 
 
 @dataclass
@@ -138,77 +82,10 @@ class Counters:
         return self.bad_crc + self.bad_signature + self.malformed + self.truncated
 
 
-class TlogWriter:
-    """pymavlink's ``.tlog``: each packet prefixed by a big-endian µs timestamp."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-
-    def write(self, time_us: int, buf: bytes) -> None:
-        self._f.write(struct.pack(">Q", time_us) + bytes(buf))
-
-    def close(self) -> None:
-        self._f.close()
-
-
-@dataclass
-class _Transfer:
-    """A mission upload in progress (client → vehicle)."""
-
-    peer: tuple[int, int]
-    count: int
-    items: list[MissionItem] = field(default_factory=list)
-    last_request_us: int = 0
-    retries: int = 0
-
-
-class Link:
-    """One PX4 MAVLink instance: a UDP socket, its default target, its peers,
-    its stream rates, its own sequence numbers and signing state."""
-
-    def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int] | None,
-                 rates_hz: dict[str, float], sysid: int, compid: int, link_id: int,
-                 signing_key: bytes | None, sock: socket.socket | None = None):
-        self.name = name
-        self.target = target
-        if sock is None:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(bind)
-        sock.setblocking(False)
-        self.sock = sock
-        self.peers: dict[tuple[str, int], int] = {}
-        self.intervals_us = {k: (int(1e6 / v) if v > 0 else -1) for k, v in rates_hz.items()}
-        self.default_intervals_us = dict(self.intervals_us)
-        self.next_due_us = {k: 0 for k in rates_hz}
-        self.tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.rx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.rx.robust_parsing = True
-        if signing_key is not None:
-            ts = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-            for m in (self.tx, self.rx):
-                m.signing.secret_key = signing_key
-                m.signing.link_id = link_id
-                m.signing.timestamp = ts
-            self.tx.signing.sign_outgoing = True
-
-    def destinations(self):
-        if self.target is not None:
-            yield self.target
-        for addr in self.peers:
-            if addr != self.target:
-                yield addr
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 Handler = Callable[["MavlinkEndpoint", Link, object], None]
 
 
-class MavlinkEndpoint:
+class MavlinkEndpoint(MissionProtocolMixin):
     """See the module docstring. ``links`` are built by :func:`px4_links`."""
 
     def __init__(self, commander: Commander, links: list[Link], *, sysid: int = 1,
@@ -224,7 +101,7 @@ class MavlinkEndpoint:
         self.tlog = TlogWriter(tlog) if tlog else None
         self.ctx = telemetry.TelemetryContext(commander, self.epoch_us)
         self._encoder = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self._transfer: _Transfer | None = None
+        self._transfer = None
         self._mission_link: Link = links[0] if links else None  # type: ignore[assignment]
         self._last_reject_text_us = -10**12
         self._last_mission_current: tuple | None = None
@@ -318,8 +195,6 @@ class MavlinkEndpoint:
         rx.buf = bytearray()
         rx.buf_index = 0
         rx.expected_length = mavlink.HEADER_LEN_V1 + 2
-        if self.tlog is not None and msgs:
-            self.tlog.write(self.epoch_us + self.commander.now_us, data)
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data):
                 reason = str(getattr(m, "reason", ""))
@@ -335,6 +210,8 @@ class MavlinkEndpoint:
                 continue
             c.messages += 1
             link.peers[addr] = self.commander.now_us
+            if self.tlog is not None:  # what came in, packet by packet, as it was
+                self.tlog.write(self.epoch_us + self.commander.now_us, m.get_msgbuf())
             handler = HANDLERS.get(m.get_type())
             if handler is None:
                 continue
@@ -480,126 +357,6 @@ class MavlinkEndpoint:
         except ParamError as err:
             self.commander.say(4, f"Parameter rejected: {err}")
         self._param_value(link, name)  # the value now in force, changed or not
-
-    # ---- missions
-
-    def _on_mission_count(self, link: Link, m) -> None:
-        if not self._for_us(m):
-            return
-        peer = (m.get_srcSystem(), m.get_srcComponent())
-        mtype = getattr(m, "mission_type", 0)
-        if mtype != mavlink.MAV_MISSION_TYPE_MISSION:
-            result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else \
-                mavlink.MAV_MISSION_UNSUPPORTED
-            self._mission_ack(link, peer, result, mtype)
-            return
-        if m.count == 0:
-            self._transfer = None
-            self.commander.set_mission([])
-            self._mission_ack(link, peer, mavlink.MAV_MISSION_ACCEPTED)
-            return
-        if m.count > 1000:
-            self._mission_ack(link, peer, mavlink.MAV_MISSION_NO_SPACE)
-            return
-        self._transfer = _Transfer(peer, m.count)
-        self._request_item(link, 0)
-
-    def _request_item(self, link: Link, seq: int) -> None:
-        t = self._transfer
-        t.last_request_us = self.commander.now_us
-        self._mission_link = link
-        self._send(link, self._encoder.mission_request_int_encode(t.peer[0], t.peer[1], seq))
-
-    def _mission_retry(self, now: int) -> None:
-        t = self._transfer
-        if t is None or now - t.last_request_us < MISSION_RETRY_US:
-            return
-        if t.retries >= MISSION_MAX_RETRIES:
-            self._transfer = None
-            self._mission_ack(self._mission_link, t.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
-            return
-        t.retries += 1
-        self._request_item(self._mission_link, len(t.items))
-
-    def _on_mission_item(self, link: Link, m) -> None:
-        t = self._transfer
-        if t is None or not self._for_us(m) or getattr(m, "mission_type", 0) != 0:
-            return
-        if m.seq != len(t.items):
-            return  # a duplicate or out of order: the pending request stands
-        item = MissionItem(m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1,
-                           m.param2, m.param3, m.param4, m.x, m.y, m.z)
-        if m.get_type() == "MISSION_ITEM" and m.frame in FRAMES_INT:
-            item = MissionItem(m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1,
-                               m.param2, m.param3, m.param4, deg_to_dege7(m.x),
-                               deg_to_dege7(m.y), m.z)
-        try:
-            validate_item(item)
-        except MissionError as err:
-            self._transfer = None
-            self.commander.say(4, str(err))
-            self._mission_ack(link, t.peer, err.result)
-            return
-        t.items.append(item)
-        t.retries = 0
-        if len(t.items) < t.count:
-            self._request_item(link, len(t.items))
-            return
-        self._transfer = None
-        self.commander.set_mission(t.items)
-        self._mission_ack(link, t.peer, mavlink.MAV_MISSION_ACCEPTED)
-
-    def _mission_ack(self, link: Link, peer, result: int, mtype: int = 0) -> None:
-        self._send(link, self._encoder.mission_ack_encode(peer[0], peer[1], result, mtype))
-
-    def _on_mission_request_list(self, link: Link, m) -> None:
-        if not self._for_us(m):
-            return
-        mtype = getattr(m, "mission_type", 0)
-        n = len(self.commander.mission_items) if mtype == 0 else 0
-        self._send(link, self._encoder.mission_count_encode(m.get_srcSystem(),
-                                                            m.get_srcComponent(), n, mtype))
-
-    def _on_mission_request_int(self, link: Link, m) -> None:
-        if not self._for_us(m):
-            return
-        items = self.commander.mission_items
-        peer = (m.get_srcSystem(), m.get_srcComponent())
-        if getattr(m, "mission_type", 0) != 0 or not 0 <= m.seq < len(items):
-            self._mission_ack(link, peer, mavlink.MAV_MISSION_INVALID_SEQUENCE,
-                              getattr(m, "mission_type", 0))
-            return
-        it = items[m.seq]
-        x, y = it.x, it.y
-        if m.get_type() == "MISSION_REQUEST_INT":
-            if it.frame not in FRAMES_INT and isinstance(x, float):
-                x, y = deg_to_dege7(x), deg_to_dege7(y)
-            msg = self._encoder.mission_item_int_encode(
-                peer[0], peer[1], it.seq, it.frame, it.command,
-                1 if it.seq == self.commander.mission_current else 0, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, int(x), int(y), it.z)
-        else:
-            if it.frame in FRAMES_INT:
-                x, y = dege7_to_deg(x), dege7_to_deg(y)
-            msg = self._encoder.mission_item_encode(
-                peer[0], peer[1], it.seq, it.frame, it.command,
-                1 if it.seq == self.commander.mission_current else 0, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, float(x), float(y), it.z)
-        self._send(link, msg)
-
-    def _on_mission_clear_all(self, link: Link, m) -> None:
-        if not self._for_us(m):
-            return
-        if getattr(m, "mission_type", 0) == 0:
-            self.commander.set_mission([])
-        self._mission_ack(link, (m.get_srcSystem(), m.get_srcComponent()),
-                          mavlink.MAV_MISSION_ACCEPTED, getattr(m, "mission_type", 0))
-
-    def _on_mission_set_current(self, link: Link, m) -> None:
-        if not self._for_us(m):
-            return
-        self.commander.set_mission_current(m.seq)
-        self._last_mission_current = None  # re-announce MISSION_CURRENT
 
     # ------------------------------------------------------------ commands
 
@@ -815,24 +572,3 @@ COMMANDS = {
 }
 
 
-def px4_links(instance: int = 0, *, host: str = "127.0.0.1", signing_key: bytes | None = None,
-              api_port: int | None = None, gcs_port: int | None = None,
-              api_target: int | None = None, gcs_target: int | None = None) -> list[Link]:
-    """PX4 SITL's two MAVLink instances for vehicle ``instance``:
-
-    * offboard API: local port 14580+I → 127.0.0.1:14540+I, onboard rates;
-    * ground station: local port 18570+I → 127.0.0.1:14550, normal rates.
-
-    Ports can be overridden (tests use free ports).
-    """
-    sysid = 1 + instance
-    api_port = 14580 + instance if api_port is None else api_port
-    gcs_port = 18570 + instance if gcs_port is None else gcs_port
-    api_target = 14540 + instance if api_target is None else api_target
-    gcs_target = 14550 if gcs_target is None else gcs_target
-    return [
-        Link("api", (host, api_port), (host, api_target) if api_target else None,
-             telemetry.ONBOARD_RATES_HZ, sysid, 1, 0, signing_key),
-        Link("gcs", (host, gcs_port), (host, gcs_target) if gcs_target else None,
-             telemetry.NORMAL_RATES_HZ, sysid, 1, 1, signing_key),
-    ]

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import mavlink_units as u
 from .commander import Commander
+from .frames import quat_rotate_inv
 from .px4_modes import FlightMode
 
 ONBOARD_RATES_HZ: dict[str, float] = {
@@ -205,8 +206,6 @@ def system_time(mav, ctx: TelemetryContext):
 
 
 def highres_imu(mav, ctx: TelemetryContext):
-    from .frames import quat_rotate_inv
-
     s = ctx.commander.state
     a, w = s.specific_force_frd_m_s2, s.rates_frd_rad_s
     mag = quat_rotate_inv(s.q_ned_frd, EARTH_FIELD_NED_GAUSS)

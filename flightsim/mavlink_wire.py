@@ -1,0 +1,162 @@
+"""The MAVLink transport: UDP links, signing keys, ``.tlog`` files, PROTOCOL_VERSION.
+
+A :class:`Link` is one PX4 MAVLink instance (socket, default target, peers,
+per-link stream intervals, sequence numbers and signing state);
+:func:`px4_links` builds PX4 SITL's two. Nothing here knows about the vehicle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import socket
+import struct
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import telemetry
+
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01, MAVLink signing timestamps count 10 µs from here
+
+
+class MAVLink_protocol_version_message(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (300): in MAVLink's minimal.xml but not in pymavlink's
+    generated ``common`` dialect, so it is declared here the way pymavlink does."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash",
+                  "library_version_hash"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict = {}
+    fieldenums_by_name: dict = {}
+    fieldunits_by_name: dict = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version, min_version, max_version, spec_version_hash,
+                 library_version_hash):
+        mavlink.MAVLink_message.__init__(self, 300, "PROTOCOL_VERSION")
+        self._fieldnames = self.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version = version
+        self.min_version = min_version
+        self.max_version = max_version
+        self.spec_version_hash = spec_version_hash
+        self.library_version_hash = library_version_hash
+
+    def pack(self, mav, force_mavlink1=False):
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                     *self.spec_version_hash, *self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+mavlink.mavlink_map.setdefault(300, MAVLink_protocol_version_message)
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A 32-byte MAVLink signing key from a file: 64 hex digits, 32 raw bytes, or
+    a passphrase (SHA-256 of the stripped text, as MAVProxy's ``signing setup``)."""
+    data = Path(path).read_bytes()
+    text = data.strip()
+    try:
+        if len(text) == 64:
+            return bytes.fromhex(text.decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
+        pass
+    if len(data) == 32:
+        return data
+    if not text:
+        raise ValueError(f"signing key file {path} is empty")
+    return hashlib.sha256(text).digest()
+
+
+class TlogWriter:
+    """pymavlink's ``.tlog``: each packet prefixed by a big-endian µs timestamp."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+
+    def write(self, time_us: int, buf: bytes) -> None:
+        self._f.write(struct.pack(">Q", time_us) + bytes(buf))
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class Link:
+    """One PX4 MAVLink instance: a UDP socket, its default target, its peers,
+    its stream rates, its own sequence numbers and signing state."""
+
+    def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int] | None,
+                 rates_hz: dict[str, float], sysid: int, compid: int, link_id: int,
+                 signing_key: bytes | None, sock: socket.socket | None = None):
+        self.name = name
+        self.target = target
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(bind)
+        sock.setblocking(False)
+        self.sock = sock
+        self.peers: dict[tuple[str, int], int] = {}
+        self.intervals_us = {k: (int(1e6 / v) if v > 0 else -1) for k, v in rates_hz.items()}
+        self.default_intervals_us = dict(self.intervals_us)
+        self.next_due_us = {k: 0 for k in rates_hz}
+        self.tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.rx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.rx.robust_parsing = True
+        if signing_key is not None:
+            ts = int((time.time() - SIGNING_EPOCH_S) * 1e5)
+            for m in (self.tx, self.rx):
+                m.signing.secret_key = signing_key
+                m.signing.link_id = link_id
+                m.signing.timestamp = ts
+            self.tx.signing.sign_outgoing = True
+
+    def destinations(self):
+        if self.target is not None:
+            yield self.target
+        for addr in self.peers:
+            if addr != self.target:
+                yield addr
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+
+
+
+def px4_links(instance: int = 0, *, host: str = "127.0.0.1", signing_key: bytes | None = None,
+              api_port: int | None = None, gcs_port: int | None = None,
+              api_target: int | None = None, gcs_target: int | None = None) -> list[Link]:
+    """PX4 SITL's two MAVLink instances for vehicle ``instance``:
+
+    * offboard API: local port 14580+I → 127.0.0.1:14540+I, onboard rates;
+    * ground station: local port 18570+I → 127.0.0.1:14550, normal rates.
+
+    Ports can be overridden (tests use free ports).
+    """
+    sysid = 1 + instance
+    api_port = 14580 + instance if api_port is None else api_port
+    gcs_port = 18570 + instance if gcs_port is None else gcs_port
+    api_target = 14540 + instance if api_target is None else api_target
+    gcs_target = 14550 if gcs_target is None else gcs_target
+    return [
+        Link("api", (host, api_port), (host, api_target) if api_target else None,
+             telemetry.ONBOARD_RATES_HZ, sysid, 1, 0, signing_key),
+        Link("gcs", (host, gcs_port), (host, gcs_target) if gcs_target else None,
+             telemetry.NORMAL_RATES_HZ, sysid, 1, 1, signing_key),
+    ]
