@@ -392,6 +392,15 @@ def test_tlog_is_readable_by_pymavlink(make_harness, tmp_path):
         types[m.get_type()] = types.get(m.get_type(), 0) + 1
     assert types.get("HEARTBEAT", 0) >= 1 and types.get("COMMAND_ACK", 0) == 1
     assert types.get("COMMAND_LONG", 0) == 1  # what came in is logged too
+    # and pymavlink's own mavlogdump.py reads it
+    import os
+    import subprocess
+    import sys
+
+    dump = os.path.join(os.path.dirname(sys.executable), "mavlogdump.py")
+    out = subprocess.run([sys.executable, dump, "--types", "COMMAND_ACK", str(path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "COMMAND_ACK" in out.stdout and "command : 400" in out.stdout
 
 
 def test_instance_shifts_ports_sysid_and_uid():
@@ -446,3 +455,31 @@ def test_infinite_command_parameters_denied_and_reposition_flies(harness):
         mavlink.MAV_RESULT_DENIED
     h.pump(1.0)
     assert math.dist(h.commander.state.pos_ned_m, (6.0, 3.0, -7.0)) < 0.3
+
+
+def test_several_clients_and_other_systems(harness):
+    import socket
+
+    from pymavlink.dialects.v20 import common as mav2
+
+    # a second client, from another port, is answered and streamed to as well
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.settimeout(0.0)
+    enc = mav2.MAVLink(None, srcSystem=254, srcComponent=191)
+    api_port = harness.endpoint.links[0].sock.getsockname()[1]
+    other.sendto(enc.heartbeat_encode(18, 8, 0, 0, 0, 3).pack(enc), ("127.0.0.1", api_port))
+    harness.pump(0.2)
+    parser = mav2.MAVLink(None)
+    got = []
+    while True:
+        try:
+            data = other.recv(65535)
+        except BlockingIOError:
+            break
+        got += parser.parse_buffer(data) or []
+    other.close()
+    assert any(m.get_type() == "ATTITUDE" for m in got)
+    # a command for another system is not ours: no ACK, no effect
+    harness.mav.command_long_send(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert harness.wait("COMMAND_ACK", 0.5) is None and not harness.commander.armed
