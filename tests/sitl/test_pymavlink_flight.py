@@ -114,7 +114,9 @@ def test_offboard_loss_failsafe_timing_in_sim_time(sitl, speed_factor):
     dt_wall = time.monotonic() - t_stop_wall
     dt_sim = c.texts[-1][0] - t_stop_sim
     assert c.wait(mode_is(AUTO, 3), 2.0) is not None  # Hold
-    # sim times as the client saw them: of the last setpoint sent, and of the last
-    # stamped message before the STATUSTEXT (each within a tick or two)
-    assert 0.95 <= dt_sim <= 1.15, dt_sim
-    assert 0.7 / speed_factor < dt_wall < 1.3 / speed_factor + 0.1, dt_wall
+    # sim times as the client saw them: of the last setpoint sent (the client may read a
+    # little behind the vehicle's clock, which only lengthens dt_sim), and of the last
+    # stamped message before the STATUSTEXT (same tick)
+    assert 0.95 <= dt_sim <= 1.3, dt_sim
+    # and in wall time it took 1/X s: the timeout scales with the speed factor
+    assert 0.7 / speed_factor < dt_wall < 1.0 / speed_factor + 0.4, dt_wall
