@@ -19,6 +19,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Protocol
 
 from .control import Setpoint
 from .frames import Vec3
@@ -121,13 +122,32 @@ class _PendingAction:
     at_us: int
 
 
+class CameraInfoProvider(Protocol):
+    """What the camera attaches as :attr:`Commander.camera_info`.
+
+    Each method returns the keyword arguments of pymavlink's
+    ``camera_information_encode`` / ``video_stream_information_encode`` (field
+    names as in MAVLink's common.xml). While none is attached, REQUEST_MESSAGE for
+    CAMERA_INFORMATION (259) and VIDEO_STREAM_INFORMATION (269) is answered
+    UNSUPPORTED, as PX4 does without a camera.
+    """
+
+    def camera_information(self) -> dict: ...
+
+    def video_stream_information(self) -> dict: ...
+
+
 class Commander:
     """Arming, modes and failsafes of one vehicle. See the module docstring.
 
-    Hooks for the world: :meth:`report_collision` ends the flight as a crash;
-    :attr:`gimbal_pitch_rad`/:attr:`gimbal_yaw_rad` are what the gimbal is asked for;
-    :attr:`camera_info` may hold an object with ``camera_information()`` and
-    ``video_stream_information()`` returning MAVLink field dicts.
+    Hooks for the world and camera:
+
+    * :meth:`report_collision` ends the flight as a crash (disarm, STATUSTEXT,
+      :attr:`collisions` counter, streamed as NAMED_VALUE_INT ``collisions``);
+    * :attr:`gimbal_pitch_rad` / :attr:`gimbal_yaw_rad`: what DO_GIMBAL_MANAGER_PITCHYAW
+      asked for (pitch clamped to [-90°, +30°], FRD: negative looks down);
+    * :attr:`camera_info`: an optional :class:`CameraInfoProvider`;
+    * step observers are attached to the SITL loop (:meth:`flightsim.sitl.Sitl.add_observer`).
     """
 
     def __init__(self, sim: Simulation, params: ParamTable | None = None, *,
@@ -148,7 +168,7 @@ class Commander:
         self.crashed = False
         self.gimbal_pitch_rad = 0.0
         self.gimbal_yaw_rad = 0.0
-        self.camera_info = None
+        self.camera_info: CameraInfoProvider | None = None
         self.landed = True
         self._landed_candidate_since_us: int | None = None
         self._armed_at_us: int | None = None
