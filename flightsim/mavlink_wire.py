@@ -106,8 +106,15 @@ class Link:
         self.target = target
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(bind)
+            # no SO_REUSEADDR: on Linux it would let a second vehicle with the same
+            # instance share the port silently; a clash must be an error
+            try:
+                sock.bind(bind)
+            except OSError as err:
+                sock.close()
+                raise OSError(f"cannot bind the {name} link to udp {bind[0]}:{bind[1]} "
+                              f"({err.strerror}); is another vehicle using --instance "
+                              f"with these ports?") from None
         sock.setblocking(False)
         self.sock = sock
         self.peers: dict[tuple[str, int], int] = {}

@@ -152,11 +152,20 @@ class Sitl:
 # ------------------------------------------------------------------ CLI
 
 
+def _speed_factor(text: str) -> float:
+    if text.strip().lower() in ("max", "inf", "afap"):
+        return 0.0
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number or 'max': {text!r}") from None
+
+
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--instance", type=int, default=0,
                         help="vehicle instance I: sysid 1+I, ports 14540+I / 14580+I / 18570+I")
-    parser.add_argument("--speed-factor", type=float, default=1.0,
-                        help="sim time per wall time (0: as fast as possible)")
+    parser.add_argument("--speed-factor", type=_speed_factor, default=1.0,
+                        help="sim time per wall time (0 or 'max': as fast as possible)")
     parser.add_argument("--headless", action="store_true",
                         help="no GUI windows (the default until the world has a viewer)")
     parser.add_argument("--teleport", action="store_true",

@@ -483,3 +483,22 @@ def test_several_clients_and_other_systems(harness):
     # a command for another system is not ours: no ACK, no effect
     harness.mav.command_long_send(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     assert harness.wait("COMMAND_ACK", 0.5) is None and not harness.commander.armed
+
+
+def test_cli_refuses_a_taken_port_and_bad_speed_in_one_line(capsys):
+    import socket
+
+    from vantage.cli import main
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    try:
+        rc = main(["sim", "--api-port", str(port), "--api-target", "0", "--gcs-target", "0",
+                   "--gcs-port", "0", "--duration", "0.1"])
+    finally:
+        s.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "cannot bind the api link" in err[0]
+    rc = main(["sim", "--speed-factor", "-3", "--duration", "0.1"])
+    assert rc == 2 and "--speed-factor" in capsys.readouterr().err
