@@ -126,8 +126,11 @@ class MavlinkEndpoint(MissionProtocolMixin):
             self._send(link, msg)
 
     def send_due(self) -> None:
-        """Send every stream whose sim-time interval has elapsed, then queued events."""
+        """Send queued events (STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT on
+        change), then every stream whose sim-time interval has elapsed: events first,
+        so a periodic MISSION_CURRENT never overtakes the ITEM_REACHED it reflects."""
         now = self.commander.now_us
+        self._send_events()
         ctx = self.ctx
         ctx.rx_errors = self.counters.rx_errors
         built: dict[str, object] = {}
@@ -146,7 +149,6 @@ class MavlinkEndpoint(MissionProtocolMixin):
                         continue
                     built[name] = msg
                 self._send(link, msg)
-        self._send_events()
         self._mission_retry(now)
 
     def _send_events(self) -> None:

@@ -63,6 +63,7 @@ class Client:
         self.stream = None  # callable sent at 20 Hz wall while waiting
         self._last_stream = 0.0
         self.last_stream_sim_s = 0.0
+        self.last_stream_wall_s = 0.0
         self._last_hb = 0.0
 
     def _pump_once(self, timeout: float = 0.01):
@@ -70,6 +71,7 @@ class Client:
         if self.stream is not None and now - self._last_stream >= 0.05:
             self._last_stream = now
             self.last_stream_sim_s = self.sim_s
+            self.last_stream_wall_s = now
             self.stream()
         if now - self._last_hb >= 1.0 and "HEARTBEAT" in self.last:
             self._last_hb = now

@@ -108,7 +108,7 @@ def test_offboard_loss_failsafe_timing_in_sim_time(sitl, speed_factor):
     beats = c.sample("HEARTBEAT", 2.0, lambda m: m.custom_mode)
     assert beats and all(b == 6 << 16 for b in beats)  # the stream kept offboard alive
     c.stream = None
-    t_stop_sim, t_stop_wall = c.last_stream_sim_s, time.monotonic()
+    t_stop_sim, t_stop_wall = c.last_stream_sim_s, c.last_stream_wall_s
     lost = c.wait_type("STATUSTEXT", 5.0, lambda m: "offboard control lost" in m.text)
     assert lost is not None
     dt_wall = time.monotonic() - t_stop_wall
