@@ -26,6 +26,14 @@ def test_heartbeat_identity_and_px4_mode(harness):
     hb = harness.wait("HEARTBEAT", 1.5)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+    # the names pymavlink (and so MAVProxy) shows for PX4 modes
+    from pymavlink import mavutil
+
+    assert mavutil.mode_string_v10(hb) == "LOITER"
+    assert harness.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    hb = harness.wait("HEARTBEAT", 1.5)
+    assert hb.custom_mode == FlightMode.TAKEOFF.custom_mode
+    assert mavutil.mode_string_v10(hb) == "TAKEOFF"
 
 
 def test_telemetry_rates_and_sim_time_stamps(harness):
@@ -502,3 +510,22 @@ def test_cli_refuses_a_taken_port_and_bad_speed_in_one_line(capsys):
     assert rc == 2 and len(err) == 1 and "cannot bind the api link" in err[0]
     rc = main(["sim", "--speed-factor", "-3", "--duration", "0.1"])
     assert rc == 2 and "--speed-factor" in capsys.readouterr().err
+
+
+def test_legacy_mission_item_protocol(harness):
+    """Old clients upload MISSION_ITEM (float degrees) and download with MISSION_REQUEST."""
+    home = harness.sim.fdm.frame
+    lat, lon = home.lat_deg + 2e-4, home.lon_deg - 1e-4
+    harness.mav.mission_count_send(1, 1, 1, 0)
+    req = harness.wait("MISSION_REQUEST_INT")
+    assert req.seq == 0
+    harness.mav.mission_item_send(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, 16, 0, 1,
+                                  0, 0, 0, math.nan, lat, lon, 12.0, 0)
+    assert harness.wait("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
+    harness.mav.mission_request_send(1, 1, 0, 0)
+    it = harness.wait("MISSION_ITEM")
+    # MISSION_ITEM carries float32 degrees: about 0.3 m of resolution here
+    assert it.x == pytest.approx(lat, abs=5e-6) and it.y == pytest.approx(lon, abs=5e-6)
+    harness.mav.mission_request_int_send(1, 1, 0, 0)
+    it = harness.wait("MISSION_ITEM_INT")
+    assert it.x == pytest.approx(round(lat * 1e7), abs=50) and it.z == pytest.approx(12.0)
