@@ -152,24 +152,12 @@ class F450:
         fdm["simulation/randomseed"] = c.seed
         fdm["fcs/ScasEngage"] = 0.0
         fdm["fcs/throttle-cmd-norm"] = 0.0
-        home = c.home
-        fdm["ic/terrain-elevation-ft"] = home.alt_m * M_S_TO_FPS
+        fdm["ic/terrain-elevation-ft"] = c.home.alt_m * M_S_TO_FPS
         if c.initial_pos_ned_m is None:
             n, e, d = 0.0, 0.0, -GEAR_HEIGHT_M
         else:
             n, e, d = c.initial_pos_ned_m
-        lat, lon, alt = self.frame.to_geodetic(n, e, d)
-        fdm["ic/lat-geod-deg"] = lat
-        fdm["ic/long-gc-deg"] = lon
-        fdm["ic/h-agl-ft"] = (alt - home.alt_m) * M_S_TO_FPS
-        fdm["ic/psi-true-deg"] = c.initial_yaw_deg % 360.0
-        for key in ("ic/u-fps", "ic/v-fps", "ic/w-fps", "ic/p-rad_sec", "ic/q-rad_sec",
-                    "ic/r-rad_sec", "ic/phi-deg", "ic/theta-deg"):
-            fdm[key] = 0.0
-        with _quiet_stdout():
-            if not fdm.run_ic():
-                raise RuntimeError("JSBSim rejected the initial conditions")
-        self._apply_wind()  # after run_ic, which clears the atmosphere's wind
+        self._initial_conditions(n, e, d, math.radians(c.initial_yaw_deg))
         self.set_motors(0.0, 0.0, 0.0, 0.0)
 
     def place(self, pos_ned_m: tuple[float, float, float], yaw_rad: float) -> None:
@@ -178,7 +166,10 @@ class F450:
         n, e, d = (float(c) for c in pos_ned_m)
         if not all(math.isfinite(c) for c in (n, e, d, yaw_rad)):
             raise ValueError(f"teleport target must be finite, got {pos_ned_m}, {yaw_rad}")
-        d = min(d, -GEAR_HEIGHT_M)  # never below the ground
+        self._initial_conditions(n, e, min(d, -GEAR_HEIGHT_M), yaw_rad)  # never underground
+
+    def _initial_conditions(self, n: float, e: float, d: float, yaw_rad: float) -> None:
+        """At rest and level at local NED ``(n, e, d)``, heading ``yaw_rad``."""
         fdm = self._fdm
         lat, lon, alt = self.frame.to_geodetic(n, e, d)
         fdm["ic/lat-geod-deg"] = lat
@@ -190,7 +181,8 @@ class F450:
             fdm[key] = 0.0
         with _quiet_stdout():
             if not fdm.run_ic():
-                raise RuntimeError("JSBSim rejected the teleport initial conditions")
+                raise RuntimeError("JSBSim rejected the initial conditions")
+        self._apply_wind()  # after run_ic, which clears the atmosphere's wind
 
     def _apply_wind(self) -> None:
         fdm = self._fdm

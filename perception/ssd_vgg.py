@@ -160,7 +160,10 @@ def images_to_tensors(images: Sequence[np.ndarray], hw: tuple[int, int]) -> list
     out = []
     for im in images:
         validate_image(im, hw)
-        out.append(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float() / 255.0)
+        arr = np.ascontiguousarray(im)
+        if not arr.flags.writeable:  # e.g. a decoded frame buffer; torch wants writable
+            arr = arr.copy()
+        out.append(torch.from_numpy(arr).permute(2, 0, 1).float() / 255.0)
     return out
 
 

@@ -6,8 +6,6 @@ import socket
 
 import pytest
 
-from flightsim.worldconfig import WorldConfig
-
 
 def free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -98,23 +96,3 @@ def make_harness():
     finally:
         for h in made:
             h.close()
-
-def tiny_world_config(objects, **over) -> WorldConfig:
-    """A world with only the pinned ``objects`` and a small ground texture."""
-    data = {
-        "name": "tiny",
-        "extent_m": 40,
-        "spawn_radius_m": 20,
-        "ground": {"base": "grass", "texture_size": 512, "parking_lot": False},
-        "sun": {"azimuth_deg": [200, 200], "elevation_deg": [45, 45]},
-        "population": {k: 0 for k in ("cars", "persons", "trees", "hedges", "walls",
-                                      "buildings", "distractors")},
-        "objects": objects,
-    }
-    data.update(over)
-    return WorldConfig.model_validate(data)
-
-
-@pytest.fixture
-def tiny_config():
-    return tiny_world_config

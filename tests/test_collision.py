@@ -1,7 +1,7 @@
 import hashlib
 
 import pytest
-from conftest import tiny_world_config
+from worldkit import tiny_world_config
 
 from flightsim.camera import CameraPose
 from flightsim.collision import CollisionChecker

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import tiny_world_config
+from worldkit import tiny_world_config
 
 from flightsim.world import World
 from perception.detection import Detection, Detector

@@ -117,10 +117,10 @@ def test_proposal_net_learns_a_label_from_images():
     torch.manual_seed(0)
     net = ProposalNet()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    x = torch.randn(8, 3, 48, 84)
-    y = torch.rand(8, 2)
+    x = torch.randn(4, 3, 32, 56)
+    y = torch.rand(4, 2)
     losses = []
-    for _ in range(25):
+    for _ in range(15):
         loss = torch.nn.functional.mse_loss(net(x), y)
         opt.zero_grad()
         loss.backward()

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pybullet as pb
 import pytest
-from conftest import tiny_world_config
+from worldkit import tiny_world_config
 
 from flightsim.camera import CameraPose, Intrinsics, project
 from flightsim.frames import ned_to_enu, quat_to_matrix
