@@ -529,3 +529,28 @@ def test_legacy_mission_item_protocol(harness):
     harness.mav.mission_request_int_send(1, 1, 0, 0)
     it = harness.wait("MISSION_ITEM_INT")
     assert it.x == pytest.approx(round(lat * 1e7), abs=50) and it.z == pytest.approx(12.0)
+
+
+def test_data_link_loss_over_mavlink(harness):
+    h = harness
+    h.mav.param_set_send(1, 1, b"NAV_DLL_ACT", int32_to_param_float(2),
+                         mavlink.MAV_PARAM_TYPE_INT32)  # RTL
+    h.mav.param_set_send(1, 1, b"COM_DL_LOSS_T", int32_to_param_float(5),
+                         mavlink.MAV_PARAM_TYPE_INT32)
+    h.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 4.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    h.pump(0.1)
+    assert h.commander.params["NAV_DLL_ACT"] == 2 and h.commander.params["COM_DL_LOSS_T"] == 5
+    h.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert h.command(400, 1).result == 0
+    assert h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    h.keep = True
+    # heartbeats every second keep the link alive for 8 s, then stop
+    for _ in range(8):
+        h.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        h.pump(1.0)
+    assert h.commander.mode == FlightMode.HOLD
+    h.pump(3.8)  # 4.8 s since the last heartbeat
+    assert h.commander.mode == FlightMode.HOLD
+    h.pump(0.5)  # 5.3 s: past COM_DL_LOSS_T
+    assert h.commander.mode == FlightMode.RTL
+    assert any(m.get_type() == "STATUSTEXT" and "data link lost" in m.text for m in h.received)
