@@ -57,7 +57,9 @@ class TelemetryContext:
 
     @property
     def time_boot_ms(self) -> int:
-        return u.us_to_ms(self.commander.now_us)
+        """The stamp of the state snapshot the messages describe (taken at the start
+        of the tick), so every stamped sample matches its time exactly."""
+        return u.us_to_ms(self.commander.state.time_us)
 
 
 def base_mode(cmd: Commander) -> int:

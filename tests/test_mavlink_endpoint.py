@@ -554,3 +554,21 @@ def test_data_link_loss_over_mavlink(harness):
     h.pump(0.5)  # 5.3 s: past COM_DL_LOSS_T
     assert h.commander.mode == FlightMode.RTL
     assert any(m.get_type() == "STATUSTEXT" and "data link lost" in m.text for m in h.received)
+
+
+def test_stamps_are_the_times_of_the_samples(harness):
+    """time_boot_ms of every stamped sample is the sim time of the state it carries."""
+    from flightsim import telemetry
+
+    h = harness
+    h.command(400, 1)
+    h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    h.pump(1.0)  # climbing: the state changes from tick to tick
+    st = h.commander.state
+    assert st.time_us != h.sim.time_us  # the snapshot is from the start of the tick
+    enc = mavlink.MAVLink(None)
+    lp = telemetry.local_position_ned(enc, h.endpoint.ctx)
+    att = telemetry.attitude(enc, h.endpoint.ctx)
+    assert lp.time_boot_ms == att.time_boot_ms == st.time_us // 1000
+    assert (lp.x, lp.y, lp.z) == pytest.approx(st.pos_ned_m)
+    assert att.yaw == pytest.approx(st.euler_rad[2])
