@@ -179,6 +179,7 @@ class Commander:
         self._link_lost = False
         self._fence_breached = False
         self._last_update_us: int | None = None
+        self.cruise_override_m_s: float | None = None
         self.state: VehicleState = sim.state()
         self.params.on_change(self._param_changed)
         self._apply_limits()
@@ -338,6 +339,7 @@ class Commander:
     def _enter(self, mode: FlightMode, executor: Executor) -> None:
         if mode != self.mode:
             log.info("mode %s -> %s", self.mode.label, mode.label)
+            self.cruise_override_m_s = None  # DO_CHANGE_SPEED lasts until a mode change
         self.mode = mode
         self._executor = executor
 
@@ -418,6 +420,19 @@ class Commander:
             return self._refuse("Reposition denied: target below 0.5 m above home")
         self._pending = None
         self._enter(FlightMode.HOLD, Hold(tuple(target_ned_m), yaw_rad, speed_m_s))
+        return ACCEPTED
+
+    def change_speed(self, speed_m_s: float) -> Verdict:
+        """MAV_CMD_DO_CHANGE_SPEED: the horizontal speed of the auto legs being flown,
+        and of those that follow until the next mode change."""
+        limit = self.params["MPC_XY_VEL_MAX"]
+        if not (math.isfinite(speed_m_s) and 0.1 <= speed_m_s <= limit):
+            return self._refuse(f"Speed change denied: {speed_m_s:g} m/s outside "
+                                f"[0.1, {limit:g}]")
+        self.cruise_override_m_s = float(speed_m_s)
+        if self._executor is not None:
+            for leg in self._executor.legs():
+                leg.set_max_xy(speed_m_s)
         return ACCEPTED
 
     def offboard_setpoint(self, setpoint: Setpoint) -> None:
@@ -503,7 +518,8 @@ class Commander:
             self.sim.set_setpoint(None)
             return
         ex = self._executor
-        sp = ex.update(NavContext(s, self.params, now, dt, self.landed)) if ex else None
+        ctx = NavContext(s, self.params, now, dt, self.landed, self.cruise_override_m_s)
+        sp = ex.update(ctx) if ex else None
         self._after_executor(ex)
         if sp is None:
             if self.sim.setpoint is not None and self.landed:

@@ -448,13 +448,18 @@ class MavlinkEndpoint(MissionProtocolMixin):
         self._last_mission_current = None
         return v
 
+    def _cmd_change_speed(self, link, p, frame, m) -> Verdict:
+        if p[1] == -1.0:
+            return Verdict(Result.ACCEPTED)  # MAVLink: -1 means no change
+        return self.commander.change_speed(p[1])  # air or ground speed: the same here
+
     def _cmd_set_message_interval(self, link, p, frame, m) -> Verdict:
         name = telemetry.STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
         if name is None:
             return Verdict(Result.UNSUPPORTED)
         interval = p[1]
-        if not math.isfinite(interval):
-            return Verdict(Result.DENIED)
+        if not math.isfinite(interval) or interval > INT32_MAX:
+            return Verdict(Result.DENIED, "interval not an int32 of µs")
         if name == "HEARTBEAT" and interval < 0:
             return Verdict(Result.DENIED, "the heartbeat keeps the link alive")
         if interval == 0:
@@ -563,6 +568,7 @@ COMMANDS = {
     mavlink.MAV_CMD_DO_ORBIT: MavlinkEndpoint._cmd_orbit,
     mavlink.MAV_CMD_DO_REPOSITION: MavlinkEndpoint._cmd_reposition,
     mavlink.MAV_CMD_MISSION_START: MavlinkEndpoint._cmd_mission_start,
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: MavlinkEndpoint._cmd_change_speed,
     mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: MavlinkEndpoint._cmd_set_mission_current,
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: MavlinkEndpoint._cmd_set_message_interval,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: MavlinkEndpoint._cmd_get_message_interval,

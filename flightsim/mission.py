@@ -127,6 +127,9 @@ class MissionRunner(Executor):
         self._hold_pos: Vec3 | None = None
         self.landing = False
 
+    def legs(self):
+        return super().legs() + (self._sub.legs() if self._sub is not None else [])
+
     def set_current(self, seq: int) -> None:
         self.current = seq
         self.finished = False
@@ -172,7 +175,7 @@ class MissionRunner(Executor):
                 return None
             if self._hold_pos is None:
                 self._hold_pos = p
-            return leg_for(ctx.params, self._hold_pos, self._hold_pos).advance(ctx.dt_s, p)
+            return leg_for(ctx, self._hold_pos, self._hold_pos).advance(ctx.dt_s, p)
         item = self.items[self.current]
         cmd = item.command
         if cmd == DO_CHANGE_SPEED:
@@ -205,7 +208,7 @@ class MissionRunner(Executor):
         # waypoint, loiter-time, or take-off while already flying: go there, then wait
         target = self._target(item, p)
         if self._leg is None:
-            self._leg = leg_for(ctx.params, p, target, self.cruise_m_s)
+            self._leg = leg_for(ctx, p, target, self.cruise_m_s)
         sp = self._leg.advance(ctx.dt_s, p)
         if self._hold_until_us is None:
             acc = item.param2 if cmd == NAV_WAYPOINT and item.param2 > 0 else \

@@ -34,6 +34,7 @@ class NavContext:
     time_us: int
     dt_s: float
     landed: bool
+    cruise_m_s: float | None = None  # DO_CHANGE_SPEED, until the next mode change
 
 
 class Leg:
@@ -45,24 +46,30 @@ class Leg:
     cruises at that speed instead of the position loop's maximum.
     """
 
-    __slots__ = ("start", "end", "dir", "length", "speed", "s")
+    __slots__ = ("start", "end", "dir", "length", "speed", "s", "max_up", "max_dn")
 
     def __init__(self, start: Vec3, end: Vec3, max_xy: float, max_up: float, max_dn: float):
         self.start = start
         self.end = end
+        self.max_up, self.max_dn = max_up, max_dn
         d = (end[0] - start[0], end[1] - start[1], end[2] - start[2])
         self.length = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
         if self.length < 1e-6:
             self.dir = (0.0, 0.0, 0.0)
-            self.speed = 0.0
         else:
             self.dir = (d[0] / self.length, d[1] / self.length, d[2] / self.length)
-            h = math.hypot(self.dir[0], self.dir[1])
-            vz_max = max_dn if self.dir[2] > 0 else max_up
-            limits = [max_xy / h if h > 1e-9 else math.inf,
-                      vz_max / abs(self.dir[2]) if abs(self.dir[2]) > 1e-9 else math.inf]
-            self.speed = min(limits)
+        self.set_max_xy(max_xy)
         self.s = 0.0
+
+    def set_max_xy(self, max_xy: float) -> None:
+        """Change the horizontal speed limit of the rest of the leg (DO_CHANGE_SPEED)."""
+        if self.length < 1e-6:
+            self.speed = 0.0
+            return
+        h = math.hypot(self.dir[0], self.dir[1])
+        vz_max = self.max_dn if self.dir[2] > 0 else self.max_up
+        self.speed = min(max_xy / h if h > 1e-9 else math.inf,
+                         vz_max / abs(self.dir[2]) if abs(self.dir[2]) > 1e-9 else math.inf)
 
     @property
     def finished(self) -> bool:
@@ -86,10 +93,20 @@ class Leg:
         return (a[0] + d[0] * s, a[1] + d[1] * s, a[2] + d[2] * s)
 
 
-def leg_for(params: ParamTable, start: Vec3, end: Vec3, speed_xy: float | None = None) -> Leg:
-    xy = params["MPC_XY_CRUISE"] if speed_xy is None else speed_xy
-    xy = min(xy, params["MPC_XY_VEL_MAX"])
-    return Leg(start, end, xy, params["MPC_Z_VEL_MAX_UP"], params["MPC_Z_VEL_MAX_DN"])
+def cruise_speed(ctx: NavContext, speed_xy: float | None = None) -> float:
+    """The horizontal speed of auto legs: an explicit one, else DO_CHANGE_SPEED's,
+    else MPC_XY_CRUISE; never above MPC_XY_VEL_MAX."""
+    prm = ctx.params
+    xy = speed_xy if speed_xy is not None else ctx.cruise_m_s
+    if xy is None:
+        xy = prm["MPC_XY_CRUISE"]
+    return min(xy, prm["MPC_XY_VEL_MAX"])
+
+
+def leg_for(ctx: NavContext, start: Vec3, end: Vec3, speed_xy: float | None = None) -> Leg:
+    prm = ctx.params
+    return Leg(start, end, cruise_speed(ctx, speed_xy), prm["MPC_Z_VEL_MAX_UP"],
+               prm["MPC_Z_VEL_MAX_DN"])
 
 
 def stopping_point(state: VehicleState, decel_m_s2: float = 4.0) -> Vec3:
@@ -102,6 +119,11 @@ def stopping_point(state: VehicleState, decel_m_s2: float = 4.0) -> Vec3:
 
 class Executor:
     done: bool = False
+
+    def legs(self) -> list[Leg]:
+        """The legs being flown now, for a speed change to reach them."""
+        return [leg for leg in (getattr(self, "_leg", None), getattr(self, "_approach", None))
+                if isinstance(leg, Leg)]
 
     def update(self, ctx: NavContext) -> Setpoint | None:  # pragma: no cover - interface
         raise NotImplementedError
@@ -123,7 +145,7 @@ class Hold(Executor):
         if self.target is None:
             self.target = stopping_point(ctx.state)
         if self._leg is None:
-            self._leg = leg_for(ctx.params, ctx.state.pos_ned_m, self.target, self.speed)
+            self._leg = leg_for(ctx, ctx.state.pos_ned_m, self.target, self.speed)
         sp = self._leg.advance(ctx.dt_s, ctx.state.pos_ned_m)
         if self.yaw_rad is not None:
             sp = Setpoint(pos_ned_m=sp.pos_ned_m, vel_ned_m_s=sp.vel_ned_m_s, yaw_rad=self.yaw_rad)
@@ -173,7 +195,7 @@ class Land(Executor):
         if math.hypot(n - p[0], e - p[1]) > 1.0 and self._carrot_d is None:
             # first fly over the landing point at the current altitude
             if self._approach is None:
-                self._approach = leg_for(ctx.params, p, (n, e, p[2]))
+                self._approach = leg_for(ctx, p, (n, e, p[2]))
             if not self._approach.finished:
                 return self._approach.advance(ctx.dt_s, p)
         return self._descend(ctx, p)
@@ -202,6 +224,9 @@ class ReturnToLaunch(Executor):
     def landing(self) -> bool:
         return self._phase == "land"
 
+    def legs(self) -> list[Leg]:
+        return super().legs() + self._land.legs()
+
     def update(self, ctx: NavContext) -> Setpoint | None:
         p = ctx.state.pos_ned_m
         if ctx.landed and self._leg is None:
@@ -212,13 +237,13 @@ class ReturnToLaunch(Executor):
             if math.hypot(p[0], p[1]) < ctx.params["NAV_ACC_RAD"]:
                 alt = -p[2]  # already over home: land straight away, as PX4 does
             if self._leg is None:
-                self._leg = leg_for(ctx.params, p, (p[0], p[1], -alt))
+                self._leg = leg_for(ctx, p, (p[0], p[1], -alt))
             if not self._leg.finished:
                 return self._leg.advance(ctx.dt_s, p)
             self._phase, self._leg = "return", None
         if self._phase == "return":
             if self._leg is None:
-                self._leg = leg_for(ctx.params, p, (0.0, 0.0, p[2]))
+                self._leg = leg_for(ctx, p, (0.0, 0.0, p[2]))
             sp = self._leg.advance(ctx.dt_s, p)
             if not (self._leg.finished and math.hypot(p[0], p[1]) < 1.0):
                 return sp
@@ -271,7 +296,7 @@ class Orbit(Executor):
             self._theta = math.atan2(de, dn) if math.hypot(dn, de) > 0.1 else 0.0
             entry = (cn + rad * math.cos(self._theta), ce + rad * math.sin(self._theta), cd)
             gap = math.dist(p, entry)
-            self._approach = leg_for(ctx.params, p, entry) if gap > 1.0 else None
+            self._approach = leg_for(ctx, p, entry) if gap > 1.0 else None
         if self._approach is not None and not self._approach.finished:
             return self._with_yaw(self._approach.advance(ctx.dt_s, p), p)
         self._approach = None

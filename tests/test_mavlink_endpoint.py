@@ -572,3 +572,35 @@ def test_stamps_are_the_times_of_the_samples(harness):
     assert lp.time_boot_ms == att.time_boot_ms == st.time_us // 1000
     assert (lp.x, lp.y, lp.z) == pytest.approx(st.pos_ned_m)
     assert att.yaw == pytest.approx(st.euler_rad[2])
+
+
+def test_do_change_speed_applies_to_the_leg_being_flown(harness):
+    h = harness
+    h.commander.params.set("MIS_TAKEOFF_ALT", 5.0)
+    h.command(400, 1)
+    h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    h.pump(6.0)
+    home = h.sim.fdm.frame
+    lat, lon, _ = home.to_geodetic(80.0, 0.0, 0.0)
+    assert h.command(192, -1, 1, 0, math.nan, lat, lon, home.alt_m + 5.0).result == 0
+    h.pump(6.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(h.commander.params["MPC_XY_CRUISE"], abs=0.3)
+    assert h.command(178, 1, 2.0, -1).result == 0
+    h.pump(4.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(2.0, abs=0.3)
+    assert h.command(178, 1, 50.0, -1).result == mavlink.MAV_RESULT_DENIED
+    assert h.command(178, 1, -1.0, -1).result == 0
+    h.pump(1.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(2.0, abs=0.3)
+
+
+def test_message_interval_beyond_int32_is_denied(harness):
+    """Found by the fuzz test: a huge interval must not break GET_MESSAGE_INTERVAL."""
+    assert harness.command(511, 30, 1e30).result == mavlink.MAV_RESULT_DENIED
+    harness.keep = True
+    assert harness.command(510, 30).result == 0
+    mi = [m for m in harness.received if m.get_type() == "MESSAGE_INTERVAL"][-1]
+    assert mi.message_id == 30 and mi.interval_us == 10_000  # ATTITUDE at 100 Hz
