@@ -529,3 +529,78 @@ def test_legacy_mission_item_protocol(harness):
     harness.mav.mission_request_int_send(1, 1, 0, 0)
     it = harness.wait("MISSION_ITEM_INT")
     assert it.x == pytest.approx(round(lat * 1e7), abs=50) and it.z == pytest.approx(12.0)
+
+
+def test_data_link_loss_over_mavlink(harness):
+    h = harness
+    h.mav.param_set_send(1, 1, b"NAV_DLL_ACT", int32_to_param_float(2),
+                         mavlink.MAV_PARAM_TYPE_INT32)  # RTL
+    h.mav.param_set_send(1, 1, b"COM_DL_LOSS_T", int32_to_param_float(5),
+                         mavlink.MAV_PARAM_TYPE_INT32)
+    h.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 4.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    h.pump(0.1)
+    assert h.commander.params["NAV_DLL_ACT"] == 2 and h.commander.params["COM_DL_LOSS_T"] == 5
+    h.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert h.command(400, 1).result == 0
+    assert h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    h.keep = True
+    # heartbeats every second keep the link alive for 8 s, then stop
+    for _ in range(8):
+        h.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        h.pump(1.0)
+    assert h.commander.mode == FlightMode.HOLD
+    h.pump(3.8)  # 4.8 s since the last heartbeat
+    assert h.commander.mode == FlightMode.HOLD
+    h.pump(0.5)  # 5.3 s: past COM_DL_LOSS_T
+    assert h.commander.mode == FlightMode.RTL
+    assert any(m.get_type() == "STATUSTEXT" and "data link lost" in m.text for m in h.received)
+
+
+def test_stamps_are_the_times_of_the_samples(harness):
+    """time_boot_ms of every stamped sample is the sim time of the state it carries."""
+    from flightsim import telemetry
+
+    h = harness
+    h.command(400, 1)
+    h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    h.pump(1.0)  # climbing: the state changes from tick to tick
+    st = h.commander.state
+    assert st.time_us != h.sim.time_us  # the snapshot is from the start of the tick
+    enc = mavlink.MAVLink(None)
+    lp = telemetry.local_position_ned(enc, h.endpoint.ctx)
+    att = telemetry.attitude(enc, h.endpoint.ctx)
+    assert lp.time_boot_ms == att.time_boot_ms == st.time_us // 1000
+    assert (lp.x, lp.y, lp.z) == pytest.approx(st.pos_ned_m)
+    assert att.yaw == pytest.approx(st.euler_rad[2])
+
+
+def test_do_change_speed_applies_to_the_leg_being_flown(harness):
+    h = harness
+    h.commander.params.set("MIS_TAKEOFF_ALT", 5.0)
+    h.command(400, 1)
+    h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    h.pump(6.0)
+    home = h.sim.fdm.frame
+    lat, lon, _ = home.to_geodetic(80.0, 0.0, 0.0)
+    assert h.command(192, -1, 1, 0, math.nan, lat, lon, home.alt_m + 5.0).result == 0
+    h.pump(6.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(h.commander.params["MPC_XY_CRUISE"], abs=0.3)
+    assert h.command(178, 1, 2.0, -1).result == 0
+    h.pump(4.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(2.0, abs=0.3)
+    assert h.command(178, 1, 50.0, -1).result == mavlink.MAV_RESULT_DENIED
+    assert h.command(178, 1, -1.0, -1).result == 0
+    h.pump(1.0)
+    v = h.commander.state.vel_ned_m_s
+    assert math.hypot(v[0], v[1]) == pytest.approx(2.0, abs=0.3)
+
+
+def test_message_interval_beyond_int32_is_denied(harness):
+    """Found by the fuzz test: a huge interval must not break GET_MESSAGE_INTERVAL."""
+    assert harness.command(511, 30, 1e30).result == mavlink.MAV_RESULT_DENIED
+    harness.keep = True
+    assert harness.command(510, 30).result == 0
+    mi = [m for m in harness.received if m.get_type() == "MESSAGE_INTERVAL"][-1]
+    assert mi.message_id == 30 and mi.interval_us == 10_000  # ATTITUDE at 100 Hz
