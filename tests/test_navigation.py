@@ -112,6 +112,7 @@ def test_policies_propose_in_range():
     assert a[0] == a[1]
 
 
+@pytest.mark.slow
 def test_proposal_net_learns_a_label_from_images():
     """MSE on sigmoid outputs goes down: the paper's training recipe, tiny data."""
     torch.manual_seed(0)
