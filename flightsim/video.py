@@ -64,9 +64,11 @@ class CameraStreamer:
         self._schedule(s.time_us)
 
     def _schedule(self, now_us: int) -> None:
-        period = 1e6 / self.cfg.fps
-        k = math.floor(now_us / period) + 1
-        self._next_us = int(round(k * period))
+        # frame k is due at ceil(k / fps) s; the epsilon keeps exact multiples
+        # (100000 µs at 30 Hz) from rounding to the frame before and firing twice
+        fps = self.cfg.fps
+        k = math.floor(now_us * fps / 1e6 + 1e-6) + 1
+        self._next_us = math.ceil(k * 1e6 / fps - 1e-6)
 
     def capture(self, pose: CameraPose, time_us: int) -> Render:
         """Render ``pose`` now, stamp it ``time_us``, send it; returns the render."""

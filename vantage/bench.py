@@ -12,6 +12,8 @@ import json
 
 BENCHES: dict[str, tuple[str, str]] = {
     "sim": ("FDM + controller real-time factor vs bare JSBSim", "flightsim.bench:bench_sim"),
+    "camera": ("world render fps, SITL + 30 Hz camera real-time factor, frame latency",
+               "flightsim.bench_camera:bench_camera"),
 }
 
 

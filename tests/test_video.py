@@ -1,0 +1,90 @@
+import math
+
+import numpy as np
+import pytest
+from conftest import tiny_world_config
+
+from flightsim.camera import CameraInfo, CameraPose, camera_pose_from_vehicle
+from flightsim.frames import euler_to_quat
+from flightsim.stream import FrameReader
+from flightsim.video import CameraStreamer
+from flightsim.world import World
+
+CAR = {"kind": "car", "style": "suv", "pos_ne_m": [15.0, 0.0]}
+
+
+class FakeSim:
+    """The two things an observer reads from flightsim.Simulation."""
+
+    def __init__(self):
+        self.time_us = 0
+        self.q = euler_to_quat(0.05, -0.1, 0.3)
+
+    def state(self):
+        return type("S", (), {"time_us": self.time_us, "pos_ned_m": (0.0, 0.0, -8.0),
+                              "q_ned_frd": self.q})()
+
+
+class Commander:
+    gimbal_pitch_rad = math.radians(-35)
+
+
+@pytest.fixture(scope="module")
+def world():
+    with World(tiny_world_config([CAR]), seed=2) as w:
+        yield w
+
+
+def test_streamer_sends_30_stamped_frames_per_sim_second(world):
+    with FrameReader(port=0, host="127.0.0.1") as reader:
+        cam = CameraStreamer(world, [("127.0.0.1", reader.port)])
+        sim, cmd = FakeSim(), Commander()
+        frames = []
+        try:
+            while sim.time_us < 1_000_000:
+                cam.on_step(sim, cmd)
+                f = reader.read(timeout_s=0.0005) if cam.frame_id > len(frames) else None
+                if f is not None:
+                    frames.append(f)
+                sim.time_us += 4000  # a 250 Hz observer
+            while (f := reader.read(timeout_s=0.5)) is not None:
+                frames.append(f)
+        finally:
+            cam.close()
+    assert len(frames) == 30 and cam.frame_id == 30
+    assert [f.frame_id for f in frames] == list(range(30))
+    stamps = np.array([f.time_usec for f in frames])
+    assert stamps[0] == 0 and np.all(np.diff(stamps) >= 32000) and np.all(np.diff(stamps) <= 36000)
+    expect = camera_pose_from_vehicle((0.0, 0.0, -8.0), sim.q, math.radians(-35),
+                                      world.camera.mount_frd_m)
+    assert np.allclose(frames[-1].pose.pos_ned_m, expect.pos_ned_m)
+    assert np.allclose(frames[-1].pose.q_ned_cam, expect.q_ned_cam)
+    assert frames[0].intrinsics == world.intrinsics
+    assert frames[0].image.shape == (240, 420, 3)
+
+
+def test_gimbal_pitch_from_commander_or_config(world):
+    cam = CameraStreamer(world, [("127.0.0.1", 9)])
+    try:
+        assert cam.pitch_rad(Commander()) == pytest.approx(math.radians(-35))
+        assert cam.pitch_rad(object()) == pytest.approx(math.radians(-20))  # config default
+        assert cam.pitch_rad(None) == pytest.approx(math.radians(-20))
+    finally:
+        cam.close()
+
+
+def test_gimbal_pose_keeps_yaw_drops_roll():
+    q = euler_to_quat(0.3, 0.2, 1.0)  # vehicle rolled and pitched
+    pose = camera_pose_from_vehicle((1.0, 2.0, -5.0), q, -0.5)
+    level = CameraPose.from_gimbal((1.0, 2.0, -5.0), 1.0, -0.5)
+    assert np.allclose(pose.q_ned_cam, level.q_ned_cam)
+
+
+def test_camera_info_for_mavlink(world):
+    info = CameraInfo.from_config(world.camera, port=5600)
+    assert (info.resolution_h, info.resolution_v, info.framerate_hz) == (420, 240, 30.0)
+    assert info.stream_uri == "udp://127.0.0.1:5600"
+    assert info.hfov_deg == pytest.approx(78.0)
+    # focal length and sensor width give the same field of view
+    assert 2 * math.degrees(math.atan(info.sensor_size_h_mm / 2 / info.focal_length_mm)) == \
+        pytest.approx(78.0)
