@@ -23,6 +23,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
     "demo": ("fly the main user journey end to end and report it", "vantage.demo:setup"),
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
+    "world": ("inspect worlds: contact sheet, layout info, demo stream",
+              "flightsim.world_cli:setup"),
+    "view": ("watch the camera stream in a browser (MJPEG over HTTP) or save frames",
+             "flightsim.viewer:setup"),
 }
 
 
