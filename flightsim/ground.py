@@ -22,7 +22,6 @@ from collections.abc import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
-from scipy import ndimage
 
 MATERIALS: dict[str, dict] = {
     # base colour (RGB 0..1), noise amplitudes (coarse, fine), speckle
@@ -37,9 +36,11 @@ MATERIALS: dict[str, dict] = {
 def _noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
     """Smooth value noise in [-1, 1], ``cells`` blobs across, periodic."""
     g = rng.uniform(-1, 1, (cells, cells))
-    g = np.pad(g, ((0, 1), (0, 1)), mode="wrap")
-    z = ndimage.zoom(g, size / cells, order=1, grid_mode=False)[:size, :size]
-    return z.astype(np.float32)
+    g = np.pad(g, ((0, 1), (0, 1)), mode="wrap").astype(np.float32)
+    # bilinear upsampling as two small matrix products (W g W^T)
+    x = np.arange(size, dtype=np.float32) * (cells / size)
+    w = np.maximum(0, 1 - np.abs(x[:, None] - np.arange(cells + 1, dtype=np.float32)[None, :]))
+    return (w @ g @ w.T).astype(np.float32)
 
 
 def material_texture(name: str, size: int, rng: np.random.Generator,
@@ -51,8 +52,7 @@ def material_texture(name: str, size: int, rng: np.random.Generator,
     span_m = size * texel_m
     coarse = _noise(rng, size, max(2, int(span_m / 12))) * 0.6 + _noise(
         rng, size, max(2, int(span_m / 3))) * 0.4
-    fine = rng.uniform(-1, 1, (size, size)).astype(np.float32)
-    fine = 0.6 * fine + 0.4 * ndimage.uniform_filter(fine, 3)
+    fine = rng.random((size, size), dtype=np.float32) * 2 - 1
     k = 1 + m["coarse"] * coarse[..., None] + m["fine"] * fine[..., None]
     tint = 1 + (np.asarray(m["tint"], np.float32) - 1) * coarse[..., None].clip(0, 1)
     return (np.asarray(m["color"], np.float32) * k * tint).clip(0, 1)
@@ -69,15 +69,9 @@ class GroundTexture:
         self.size = size
         self.texel_m = 2 * self.extent_m / size
         self._rng = rng
-        self._materials: dict[str, np.ndarray] = {}
-        self.rgb = self._material(base).copy()
+        self.rgb = material_texture(base, size, rng, self.texel_m)
         self._shadow = Image.new("L", (size, size), 0)
         self._shadow_draw = ImageDraw.Draw(self._shadow)
-
-    def _material(self, name: str) -> np.ndarray:
-        if name not in self._materials:
-            self._materials[name] = material_texture(name, self.size, self._rng, self.texel_m)
-        return self._materials[name]
 
     # texel (col, row): col grows east, row grows north (row 0 at south edge)
     def to_texel(self, ne: np.ndarray) -> np.ndarray:
@@ -85,25 +79,44 @@ class GroundTexture:
         return np.stack([(ne[:, 1] + self.extent_m) / self.texel_m,
                          (ne[:, 0] + self.extent_m) / self.texel_m], 1)
 
-    def _polygon_mask(self, corners_ne: np.ndarray, soft_m: float = 0.0) -> np.ndarray:
-        img = Image.new("L", (self.size, self.size), 0)
-        ImageDraw.Draw(img).polygon([tuple(p) for p in self.to_texel(corners_ne)], fill=255)
+    def _window(self, corners_ne: np.ndarray, soft_m: float):
+        """The texel window round a polygon (padded for the blur) and its alpha mask
+        there, or None when it lies outside the texture. Only the window is touched,
+        so a small patch costs little however large the ground."""
+        px = self.to_texel(corners_ne)
+        pad = int(math.ceil(3 * soft_m / self.texel_m)) + 2
+        c0, r0 = np.floor(px.min(axis=0)).astype(int) - pad
+        c1, r1 = np.ceil(px.max(axis=0)).astype(int) + pad
+        c0, r0 = max(c0, 0), max(r0, 0)
+        c1, r1 = min(c1, self.size), min(r1, self.size)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        img = Image.new("L", (c1 - c0, r1 - r0), 0)
+        ImageDraw.Draw(img).polygon([(p[0] - c0, p[1] - r0) for p in px], fill=255)
         if soft_m > 0:
             img = img.filter(ImageFilter.GaussianBlur(soft_m / self.texel_m))
-        return np.asarray(img, np.float32) / 255.0
+        return (slice(r0, r1), slice(c0, c1)), np.asarray(img, np.float32)[..., None] / 255.0
 
     def add_patch(self, material: str, center_ne: Sequence[float], size_m: Sequence[float],
                   yaw_rad: float = 0.0) -> None:
         """A rectangle of another material (a car park, a dirt track), soft-edged."""
-        tex = self._material(material)
-        corners = _rect(center_ne, size_m, yaw_rad)
-        a = self._polygon_mask(corners, soft_m=0.6 if material != "asphalt" else 0.15)[..., None]
-        self.rgb = self.rgb * (1 - a) + tex * a
+        w = self._window(_rect(center_ne, size_m, yaw_rad),
+                         soft_m=0.6 if material != "asphalt" else 0.15)
+        if w is None:
+            return
+        (rs, cs), a = w
+        tex = material_texture(material, max(a.shape[:2]), self._rng, self.texel_m)
+        tex = tex[:a.shape[0], :a.shape[1]]
+        self.rgb[rs, cs] = self.rgb[rs, cs] * (1 - a) + tex * a
 
     def add_marking(self, center_ne: Sequence[float], size_m: Sequence[float], yaw_rad: float,
                     color: Sequence[float] = (0.85, 0.85, 0.8)) -> None:
-        a = self._polygon_mask(_rect(center_ne, size_m, yaw_rad))[..., None] * 0.85
-        self.rgb = self.rgb * (1 - a) + np.asarray(color, np.float32) * a
+        w = self._window(_rect(center_ne, size_m, yaw_rad), 0.0)
+        if w is None:
+            return
+        (rs, cs), a = w
+        a = a * 0.85
+        self.rgb[rs, cs] = self.rgb[rs, cs] * (1 - a) + np.asarray(color, np.float32) * a
 
     def add_shadow(self, hull_points_ned: np.ndarray, sun_dir_ned: Sequence[float]) -> None:
         """Project a convex point set along the sun onto the ground (z = 0)."""
@@ -137,7 +150,7 @@ class GroundTexture:
         self.packed = np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)
         self.offsets32 = np.cumsum([0] + [lv.shape[0] ** 2 for lv in levels[:-1]]).astype(np.int32)
         self.n_levels = len(levels)
-        del self.rgb, self._shadow, self._shadow_draw, self._materials
+        del self.rgb, self._shadow, self._shadow_draw
 
     def image(self) -> np.ndarray:
         """The finished texture as uint8 (row 0 = north edge), for inspection."""
