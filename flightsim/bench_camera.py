@@ -7,7 +7,8 @@
   truth (visible boxes and fractions). Best of ``repeats``.
 * ``tiny_ground_shadow_fps``: the same views drawn the plain pybullet way —
   TinyRenderer rasterising a ground mesh with its own shadow pass — measured in
-  the same run, to show what the analytic ground buys.
+  the same run, to show what the analytic ground buys. ``egl_render_fps``: our
+  pipeline with the EGL renderer instead (software llvmpipe without a GPU).
 * ``rtf_camera``: simulated seconds per wall second of :class:`Simulation`
   (500 Hz FDM + controller) flying a take-off and a 20 m square while a
   :class:`CameraStreamer` renders, JPEG-encodes and sends a frame every 1/30 s
@@ -90,6 +91,22 @@ def _tiny_ground_shadow_fps(world: World, poses, repeats: int) -> float:
         pb.removeBody(body, physicsClientId=c)
 
 
+def _egl_fps(world: str, seed: int, poses) -> float | None:
+    """The same pipeline with pybullet's EGL renderer instead of TinyRenderer
+    (None where the plugin or libEGL is missing). On a machine without a GPU this
+    is Mesa's llvmpipe."""
+    from .camera import CameraConfig
+
+    try:
+        w = World.load(world, seed, CameraConfig(renderer="egl"))
+    except RuntimeError:
+        return None
+    try:
+        return round(_fps(lambda p: w.render(p, ground_truth=False), poses, 1), 1)
+    finally:
+        w.close()
+
+
 def _reader_proc(conn) -> None:
     from .stream import FrameReader
 
@@ -130,6 +147,7 @@ def bench_camera(seconds: float = 20.0, repeats: int = 3, world: str = "train",
         render_fps = _fps(lambda p: w.render(p, ground_truth=False), poses, repeats)
         gt_fps = _fps(lambda p: w.render(p), poses[::4], repeats)
         tiny_fps = _tiny_ground_shadow_fps(w, poses[::4], 1)
+        egl_fps = _egl_fps(world, seed, poses[::8])
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_reader_proc, args=(child,), daemon=True)
@@ -177,6 +195,7 @@ def bench_camera(seconds: float = 20.0, repeats: int = 3, world: str = "train",
         "render_fps": round(render_fps, 1),
         "render_gt_fps": round(gt_fps, 1),
         "tiny_ground_shadow_fps": round(tiny_fps, 1),
+        "egl_render_fps": egl_fps,
         "rtf_camera": round(best["rtf"], 2),
         "sim_s": seconds,
         "frames_sent": best["frames"],

@@ -184,11 +184,23 @@ class Palette:
         return img
 
 
-def _visual_shape(client: int, mesh: M.Mesh, palette: Palette) -> int:
-    return pb.createVisualShape(
-        pb.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.ravel().tolist(),
-        uvs=palette.uvs(mesh.colors).tolist(), normals=mesh.normals.tolist(),
-        physicsClientId=client)
+def _visual_shape(client: int, mesh: M.Mesh, palette: Palette,
+                  obj_dir: str | None = None) -> int:
+    """One visual shape for ``mesh``. TinyRenderer takes the arrays directly; the
+    EGL plugin only loads meshes from files, so with ``obj_dir`` the mesh is
+    written there as a Wavefront OBJ first."""
+    uvs = palette.uvs(mesh.colors)
+    if obj_dir is None:
+        return pb.createVisualShape(
+            pb.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.ravel().tolist(),
+            uvs=uvs.tolist(), normals=mesh.normals.tolist(), physicsClientId=client)
+    fd, path = tempfile.mkstemp(suffix=".obj", dir=obj_dir)
+    with os.fdopen(fd, "w") as f:
+        f.writelines(f"v {x:.5f} {y:.5f} {z:.5f}\n" for x, y, z in mesh.vertices)
+        f.writelines(f"vt {u:.6f} {v:.6f}\n" for u, v in uvs)
+        f.writelines(f"vn {x:.5f} {y:.5f} {z:.5f}\n" for x, y, z in mesh.normals)
+        f.writelines(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}\n" for a, b, c in mesh.faces + 1)
+    return pb.createVisualShape(pb.GEOM_MESH, fileName=path, physicsClientId=client)
 
 
 def _load_texture(client: int, palette: Palette) -> int:
@@ -219,6 +231,7 @@ class World:
         self.collision_client = pb.connect(pb.DIRECT)
         self._ghosts: dict[int, tuple[int, int]] = {}  # target id → (client, body)
         self._egl_plugin = None
+        self._obj_dir = None  # EGL only: where the meshes are written as OBJ files
         try:
             if self.camera.renderer == "egl":
                 self._load_egl()
@@ -248,6 +261,8 @@ class World:
             raise RuntimeError("could not load pybullet's EGL renderer (no libEGL?); "
                                "use renderer: tiny")
         self._egl_plugin = pid
+        self._obj_tmp = tempfile.TemporaryDirectory(prefix="vantage_world_")
+        self._obj_dir = self._obj_tmp.name
 
     def _build(self, rng: np.random.Generator) -> None:
         cfg = self.config
@@ -270,7 +285,7 @@ class World:
             model = build_model(spec, cfg, rng)
             built.append((spec, model))
         for spec, model in built:
-            vis = _visual_shape(c, model.mesh, self.palette)
+            vis = _visual_shape(c, model.mesh, self.palette, self._obj_dir)
             n, e = spec.pos_ne_m
             pos = ned_to_enu((n, e, 0.0))
             orn = quat_ned_frd_to_enu_flu(euler_to_quat(0.0, 0.0, spec.yaw_rad))
@@ -315,7 +330,7 @@ class World:
             if self._egl_plugin is not None:
                 loader = pkgutil.get_loader("eglRenderer")
                 pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=g)
-            vis = _visual_shape(g, obj.model.mesh, self.palette)
+            vis = _visual_shape(g, obj.model.mesh, self.palette, self._obj_dir)
             pos, orn = pb.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
             body = pb.createMultiBody(0, -1, vis, pos, orn, physicsClientId=g)
             self._ghosts[target.target_id] = (g, body)
@@ -418,6 +433,9 @@ class World:
             if pb.isConnected(physicsClientId=g):
                 pb.disconnect(physicsClientId=g)
         self._ghosts.clear()
+        if getattr(self, "_obj_tmp", None) is not None:
+            self._obj_tmp.cleanup()
+            self._obj_tmp = None
         for attr in ("client", "collision_client"):
             cid = getattr(self, attr, None)
             if cid is not None and pb.isConnected(physicsClientId=cid):

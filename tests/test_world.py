@@ -164,3 +164,23 @@ def test_shipped_worlds_differ_train_vs_eval():
     assert set(ev.styles.car_styles) - set(train.styles.car_styles)  # held-out styles
     assert not set(map(tuple, ev.styles.car_colors)) & set(map(tuple, train.styles.car_colors))
     assert train.ground.base != ev.ground.base
+
+
+def test_egl_renderer_matches_tiny_renderer_where_available():
+    import pkgutil
+
+    from flightsim.camera import CameraConfig
+
+    if pkgutil.get_loader("eglRenderer") is None:
+        pytest.skip("pybullet built without the EGL plugin")
+    cfg = tiny_world_config([CAR])
+    try:
+        egl = World(cfg, seed=3, camera=CameraConfig(renderer="egl"))
+    except RuntimeError as err:  # no libEGL on this machine
+        pytest.skip(str(err))
+    with egl, World(cfg, seed=3) as tiny:
+        pose = CameraPose.look_at((0.0, -4.0, -5.0), tiny.targets[0].center_ned_m)
+        a, b = egl.render(pose), tiny.render(pose)
+    assert a.targets[0].bbox_xyxy is not None
+    assert np.abs(np.subtract(a.targets[0].bbox_xyxy, b.targets[0].bbox_xyxy)).max() <= 1
+    assert np.abs(a.image.astype(int) - b.image).mean() < 6
