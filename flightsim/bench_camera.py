@@ -34,6 +34,9 @@ from .sim import Simulation
 from .video import CameraStreamer
 from .world import World
 
+# which CameraStreamer mode rtf_camera and frame_latency_ms report (the SITL's default)
+DEFAULT_MODE = "inprocess"
+
 
 def typical_poses(world: World) -> list[CameraPose]:
     poses = []
@@ -156,31 +159,37 @@ def bench_camera(seconds: float = 20.0, repeats: int = 3, world: str = "train",
             if not parent.poll(30):
                 raise RuntimeError("frame reader process did not start")
             port = parent.recv()
-            best = None
-            for run_index in range(repeats):
-                streamer = CameraStreamer(w, [("127.0.0.1", port)])
-                streamer.frame_id = run_index * 1_000_000  # frame ids unique across runs
-                streamer.render_done_ns = {}
-                sim = Simulation(VehicleConfig())
-                t0 = time.perf_counter()
-                _fly(sim, [streamer], seconds)
-                wall = time.perf_counter() - t0
-                streamer.close()
-                run = {"rtf": sim.time_s / wall, "frames": len(streamer.render_done_ns),
-                       "render_s": streamer.render_s, "wall": wall,
-                       "done": streamer.render_done_ns}
-                if best is None or run["rtf"] > best["rtf"]:
-                    best = run
-                time.sleep(0.2)
+            best = {}
+            run_index = 0
+            for mode in ("inprocess", "worker"):
+                for _ in range(repeats):
+                    streamer = CameraStreamer(w, [("127.0.0.1", port)], worker=mode == "worker")
+                    streamer.frame_id = run_index * 1_000_000  # frame ids unique across runs
+                    run_index += 1
+                    streamer.render_done_ns = {}
+                    sim = Simulation(VehicleConfig())
+                    t0 = time.perf_counter()
+                    _fly(sim, [streamer], seconds)
+                    wall = time.perf_counter() - t0
+                    streamer.close()
+                    run = {"rtf": sim.time_s / wall, "frames": len(streamer.render_done_ns),
+                           "render_s": streamer.render_s, "wall": wall,
+                           "done": streamer.render_done_ns}
+                    if mode not in best or run["rtf"] > best[mode]["rtf"]:
+                        best[mode] = run
+                    time.sleep(0.2)
             parent.send("stop")
             got, stats = parent.recv()
         finally:
             proc.join(5)
             if proc.is_alive():
                 proc.kill()
-        # latency over the frames of the best run that reached the reader
-        lat = [(got[f] - t) / 1e6 for f, t in best["done"].items() if f in got and got[f] >= t]
-        lat = np.array(lat) if lat else np.array([np.nan])
+        def latency(run):
+            ms = [(got[f] - t) / 1e6 for f, t in run["done"].items() if f in got]
+            ms = np.array(ms) if ms else np.array([np.nan])
+            return {"p50": round(float(np.percentile(ms, 50)), 2),
+                    "p95": round(float(np.percentile(ms, 95)), 2), "n": int(np.isfinite(ms).sum())}
+
         summary = w.summary()
     finally:
         w.close()
@@ -196,13 +205,15 @@ def bench_camera(seconds: float = 20.0, repeats: int = 3, world: str = "train",
         "render_gt_fps": round(gt_fps, 1),
         "tiny_ground_shadow_fps": round(tiny_fps, 1),
         "egl_render_fps": egl_fps,
-        "rtf_camera": round(best["rtf"], 2),
+        "rtf_camera": round(best[DEFAULT_MODE]["rtf"], 2),
+        "camera_mode": DEFAULT_MODE,
+        "rtf_camera_inprocess": round(best["inprocess"]["rtf"], 2),
+        "rtf_camera_worker": round(best["worker"]["rtf"], 2),
         "sim_s": seconds,
-        "frames_sent": best["frames"],
-        "camera_wall_share": round(best["render_s"] / best["wall"], 2),
-        "frame_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),
-                             "p95": round(float(np.percentile(lat, 95)), 2),
-                             "n": int(np.isfinite(lat).sum())},
+        "frames_sent": best[DEFAULT_MODE]["frames"],
+        "frame_latency_ms": latency(best[DEFAULT_MODE]),
+        "frame_latency_ms_inprocess": latency(best["inprocess"]),
+        "frame_latency_ms_worker": latency(best["worker"]),
         "reader": stats,
         "repeats": repeats,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),

@@ -236,7 +236,9 @@ class GroundSkyRenderer:
         mask = (tex.size >> lvl) - 1
         idx = tex.offsets32[lvl] + ((row >> lvl) & mask) * (mask + 1) + ((col >> lvl) & mask)
         rgb = np.take(tex.packed, idx).view(np.uint8).reshape(*idx.shape, 4)[..., :3]
-        return self.haze(rgb.astype(np.float32) * np.float32(1 / 255), dist)
+        # haze with the 1/255 folded in: rgb/255 * (1 - f) + horizon * f, two passes
+        f = (1 - np.exp(dist * np.float32(-1 / self.haze_m)))[..., None]
+        return rgb * ((1 - f) * np.float32(1 / 255)) + self.horizon * f
 
     def _level(self, dist, down_sin):
         fp = dist / np.float32(self._fx) / np.sqrt(np.maximum(down_sin, 0.02))
@@ -265,8 +267,10 @@ class GroundSkyRenderer:
             ae = pos[1] + t * (y * ry[1] + rz[1])
             n = an[:, None] + (t * np.float32(rx[0]))[:, None] * xu[None, :]
             e = ae[:, None] + (t * np.float32(rx[1]))[:, None] * xu[None, :]
-            dist = t[:, None] * norm[ground]
             c = np.sqrt(y * y + 1)  # ray norm at the image centre column
+            # mip level and haze per row, from the distance at the centre column
+            # (it grows by at most 1/cos(hfov/2) towards the image edges)
+            dist = (t * c)[:, None]
             lvl = self._level(t * c, dz[ground] / c)[:, None]
             out[ground] = self._ground(n.astype(np.float32), e.astype(np.float32), dist, lvl)
         return out

@@ -379,7 +379,7 @@ class World:
         np.multiply(out, 255, out=out)
         out += 0.5
         image = out.astype(np.uint8)
-        shot = Render(image, pose, intr, np.where(obj_mask, seg, -1), zbuf, self.camera.near_m,
+        shot = Render(image, pose, intr, seg, zbuf, self.camera.near_m,
                       self.camera.far_m)
         if ground_truth:
             shot.targets = [t for t in (self._truth(tg, shot) for tg in self.targets) if t]

@@ -131,10 +131,12 @@ def test_ground_fast_path_matches_general_path(car_world):
     pose = CameraPose.from_gimbal((0.0, 0.0, -8.0), 0.3, math.radians(-25))
     r = np.array(quat_to_matrix(pose.q_ned_cam))
     g = car_world.ground
+    g.ray_norm(car_world.intrinsics)  # fills the per-intrinsics ray cache
     fast = g._render_rows(car_world.intrinsics, pose.pos_ned_m, r)
     slow = g._render_general(car_world.intrinsics, pose.pos_ned_m, r)
     diff = np.abs(fast - slow)
-    assert np.median(diff) < 1e-4 and np.mean(diff) < 0.01
+    # the fast path takes haze per row (centre-column distance): ~0.4/255 apart
+    assert np.median(diff) < 0.005 and np.mean(diff) < 0.01
 
 
 def test_camera_below_ground_is_refused(car_world):
