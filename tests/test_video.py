@@ -88,3 +88,23 @@ def test_camera_info_for_mavlink(world):
     # focal length and sensor width give the same field of view
     assert 2 * math.degrees(math.atan(info.sensor_size_h_mm / 2 / info.focal_length_mm)) == \
         pytest.approx(78.0)
+
+
+@pytest.mark.slow
+def test_render_worker_process_sends_the_same_frames(world):
+    pose = CameraPose.look_at((0.0, -3.0, -4.0), world.targets[0].center_ned_m)
+    got = {}
+    with FrameReader(port=0, host="127.0.0.1") as reader:
+        for worker in (False, True):
+            cam = CameraStreamer(world, [("127.0.0.1", reader.port)], encoding="raw",
+                                 worker=worker)
+            cam.frame_id = 10 if worker else 0
+            cam.render_done_ns = {}
+            try:
+                cam.capture(pose, 123_456)
+            finally:
+                cam.close()
+            got[worker] = reader.read(timeout_s=10.0)
+            assert list(cam.render_done_ns) == [cam.frame_id - 1]
+    assert got[True].frame_id == 10 and got[True].time_usec == 123_456
+    assert np.array_equal(got[True].image, got[False].image)
