@@ -11,8 +11,10 @@
   pipeline with the EGL renderer instead (software llvmpipe without a GPU).
 * ``rtf_camera``: simulated seconds per wall second of :class:`Simulation`
   (500 Hz FDM + controller) flying a take-off and a 20 m square while a
-  :class:`CameraStreamer` renders, JPEG-encodes and sends a frame every 1/30 s
-  of sim time to a reader in another process.
+  :class:`CameraStreamer` renders, encodes (``stream_encoding``, raw RGB8 by
+  default) and sends a frame every 1/30 s of sim time to a reader in another
+  process; ``_inprocess`` renders in the simulation's process, ``_worker`` in a
+  second process (:class:`RenderWorker`), ``rtf_camera`` is the default mode's.
 * ``frame_latency_ms``: per frame, render finished → frame received and decoded
   by that reader (``time.monotonic_ns`` is one clock for both processes), p50/p95.
 """
@@ -200,6 +202,7 @@ def bench_camera(seconds: float = 20.0, repeats: int = 3, world: str = "train",
         "triangles": summary["triangles"],
         "resolution": f"{w.intrinsics.width}x{w.intrinsics.height}",
         "renderer": w.camera.renderer,
+        "encoding": w.camera.stream_encoding,
         "views": len(poses),
         "render_fps": round(render_fps, 1),
         "render_gt_fps": round(gt_fps, 1),

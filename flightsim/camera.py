@@ -53,6 +53,9 @@ class CameraConfig(StrictModel):
     far_m: float = Field(400.0, gt=1)
     renderer: Literal["tiny", "egl"] = Field(
         "tiny", description="tiny: pybullet TinyRenderer (CPU); egl: OpenGL via the EGL plugin")
+    stream_encoding: Literal["raw", "jpeg"] = Field(
+        "raw", description="raw RGB8 (loopback: 0.3 ms to pack) or JPEG (remote links: "
+                           "10x smaller, ~2 ms to encode and ~3 ms to decode at 420x240)")
     jpeg_quality: int = Field(90, ge=10, le=100)
 
 
@@ -180,7 +183,7 @@ class CameraInfo:
 
     @classmethod
     def from_config(cls, cfg: CameraConfig, host: str = "127.0.0.1",
-                    port: int = DEFAULT_VIDEO_PORT, encoding: str = "jpeg") -> CameraInfo:
+                    port: int = DEFAULT_VIDEO_PORT, encoding: str | None = None) -> CameraInfo:
         intr = intrinsics_of(cfg)
         mm_per_px = cfg.sensor_width_mm / cfg.width_px
         return cls(
@@ -195,7 +198,7 @@ class CameraInfo:
             hfov_deg=math.degrees(intr.hfov_rad),
             vfov_deg=math.degrees(intr.vfov_rad),
             stream_uri=f"udp://{host}:{port}",
-            encoding=encoding,
+            encoding=encoding or cfg.stream_encoding,
         )
 
 

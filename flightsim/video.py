@@ -103,12 +103,13 @@ class CameraStreamer:
     """
 
     def __init__(self, world: World, dests: list[tuple[str, int]] | None = None,
-                 encoding: str = "jpeg", max_datagram: int = MAX_DATAGRAM,
+                 encoding: str | None = None, max_datagram: int = MAX_DATAGRAM,
                  on_frame: Callable[[int, Render], None] | None = None, worker: bool = False):
         self.world = world
         self.cfg = world.camera
         self.dests = list(dests or [("127.0.0.1", DEFAULT_VIDEO_PORT)])
-        self.encoding = encoding
+        self.encoding = encoding or self.cfg.stream_encoding
+        encoding = self.encoding
         self.worker = RenderWorker(world, self.dests, encoding, max_datagram) if worker else None
         self.sender = FrameSender(self.dests, max_datagram)
         self.on_frame = on_frame  # called after each send: (frame_id, render)

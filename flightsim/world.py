@@ -321,6 +321,14 @@ class World:
                     center_ned_m=tuple(float(x) for x in obj.points_ned(center_local[None])[0]),
                     size_m=tuple(float(x) for x in hi - lo), yaw_rad=obj.spec.yaw_rad))
         self._target_by_body = {t.body_id: t for t in self.targets}
+        # bounding spheres for frustum culling (centre NED, radius)
+        spheres = []
+        for obj in self.objects:
+            lo, hi = obj.model.bounds()
+            spheres.append((obj.points_ned(((lo + hi) / 2)[None])[0], np.linalg.norm(hi - lo) / 2))
+        self._sphere_c = np.array([c for c, _ in spheres]).reshape(-1, 3)
+        self._sphere_r = np.array([r for _, r in spheres])
+        self._shown = np.ones(len(self.objects), bool)
 
     def _ghost(self, target: Target) -> tuple[int, int]:
         """A client holding only ``target`` (same mesh, pose, texture)."""
@@ -354,6 +362,28 @@ class World:
         return (np.asarray(rgba, np.uint8).reshape(*shape, 4), np.asarray(depth, np.float32)
                 .reshape(shape), np.asarray(seg, np.int32).reshape(shape))
 
+    def _cull(self, pose: CameraPose, intr: Intrinsics) -> None:
+        """Hide (alpha 0, which TinyRenderer and EGL skip entirely) the objects whose
+        bounding sphere is outside the view frustum: out-of-view triangles cost
+        TinyRenderer ~0.2 µs each, a whole frame's worth for a large world."""
+        if not len(self._sphere_r):
+            return
+        pc = pose.to_camera(self._sphere_c)
+        r = self._sphere_r
+        m = 2.0  # px of margin
+        planes = np.array([[1.0, 0.0, (intr.cx + m) / intr.fx],
+                           [-1.0, 0.0, (intr.width - intr.cx + m) / intr.fx],
+                           [0.0, 1.0, (intr.cy + m) / intr.fy],
+                           [0.0, -1.0, (intr.height - intr.cy + m) / intr.fy]])
+        planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+        inside = (pc @ planes.T > -r[:, None]).all(axis=1)
+        inside &= (pc[:, 2] + r > self.camera.near_m) & (pc[:, 2] - r < self.camera.far_m)
+        for i in np.flatnonzero(inside != self._shown):
+            pb.changeVisualShape(self.objects[i].body_id, -1,
+                                 rgbaColor=(1, 1, 1, 1 if inside[i] else 0),
+                                 physicsClientId=self.client)
+        self._shown = inside
+
     def render(self, pose: CameraPose, intrinsics: Intrinsics | None = None,
                ground_truth: bool = True) -> Render:
         """Render the world from ``pose`` (teleport: nothing moves, no physics).
@@ -366,6 +396,7 @@ class World:
         if pose.pos_ned_m[2] >= -0.05:
             raise ValueError(f"camera must be above the ground (down < -0.05 m), got "
                              f"pos_ned_m {pose.pos_ned_m}")
+        self._cull(pose, intr)
         rgba, zbuf, seg = self._raw(self.client, pose, intr)
         out = self.ground.render(intr, pose.pos_ned_m, np.array(quat_to_matrix(pose.q_ned_cam)))
         obj_mask = seg >= 0

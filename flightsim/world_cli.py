@@ -189,7 +189,8 @@ def stream_orbit(world_name: str, seed: int, host: str, port: int, seconds: floa
                 pose = _view(target, radius, 0.3 * t_frame, altitude)
                 shot = w.render(pose, ground_truth=False)
                 sender.send(k, encode_frame(k, int(t_frame * 1e6), pose, shot.intrinsics,
-                                            shot.image, "jpeg", w.camera.jpeg_quality))
+                                            shot.image, w.camera.stream_encoding,
+                                            w.camera.jpeg_quality))
                 k += 1
         finally:
             sender.close()

@@ -186,3 +186,19 @@ def test_egl_renderer_matches_tiny_renderer_where_available():
     assert a.targets[0].bbox_xyxy is not None
     assert np.abs(np.subtract(a.targets[0].bbox_xyxy, b.targets[0].bbox_xyxy)).max() <= 1
     assert np.abs(a.image.astype(int) - b.image).mean() < 6
+
+
+def test_frustum_culling_leaves_the_image_unchanged():
+    cfg = load_world_config("train")
+    small = cfg.model_copy(update={"ground": cfg.ground.model_copy(update={"texture_size": 512})})
+    with World(small, seed=4) as w:
+        pose = CameraPose.look_at((-30.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+        culled = w.render(pose, ground_truth=False)
+        assert 0 < w._shown.sum() < len(w.objects)  # some objects were hidden
+        for o in w.objects:
+            pb.changeVisualShape(o.body_id, -1, rgbaColor=(1, 1, 1, 1), physicsClientId=w.client)
+        w._shown[:] = True
+        w._cull = lambda pose, intr: None
+        full = w.render(pose, ground_truth=False)
+    assert np.array_equal(culled.image, full.image)
+    assert np.array_equal(culled.segmentation, full.segmentation)
