@@ -10,7 +10,9 @@ sends stamped frames (:mod:`flightsim.stream`), as a step observer of the SITL.
 
 The gimbal pitch is read from ``commander.gimbal_pitch_rad`` when the
 commander has it (DO_GIMBAL_MANAGER_PITCHYAW sets it), else the configured
-``gimbal_pitch_deg``. Yaw follows the body, roll is stabilised to 0.
+``gimbal_pitch_deg``. Yaw follows the body, roll is stabilised to 0. On the
+ground the mount sits at about ground level; the camera is then rendered from
+``MIN_CAMERA_HEIGHT_M`` up, and the frame carries that pose.
 """
 
 from __future__ import annotations
@@ -94,6 +96,9 @@ class RenderWorker:
             self.proc.join(1.0)
 
 
+MIN_CAMERA_HEIGHT_M = 0.06
+
+
 class CameraStreamer:
     """Render + send one frame every ``1 / fps`` seconds of sim time.
 
@@ -134,10 +139,11 @@ class CameraStreamer:
         s = sim.state()
         pose = camera_pose_from_vehicle(s.pos_ned_m, s.q_ned_frd, self.pitch_rad(commander),
                                         self.cfg.mount_frd_m)
-        if pose.pos_ned_m[2] < -0.05:  # the camera is above the ground
-            self.capture(pose, s.time_us)
-        else:
-            self.frame_id += 1  # no image on the ground; keep the schedule
+        if pose.pos_ned_m[2] > -MIN_CAMERA_HEIGHT_M:
+            # on the gear the mount is about at ground level: look from just above it
+            n, e, _ = pose.pos_ned_m
+            pose = CameraPose((n, e, -MIN_CAMERA_HEIGHT_M), pose.q_ned_cam)
+        self.capture(pose, s.time_us)
         self._schedule(s.time_us)
 
     def _schedule(self, now_us: int) -> None:
