@@ -110,7 +110,10 @@ class TargetTruth:
     ``bbox_xyxy``: the visible box from the segmentation buffer, pixel edges
     ``[x1, y1, x2, y2]`` with ``0 <= x1 < x2 <= W`` (None when no pixel is visible).
     ``full_bbox_xyxy``/``full_pixels``: the same for the target alone, unoccluded.
-    ``visible_fraction = visible_pixels / full_pixels`` (0 when out of view).
+    ``visible_fraction = visible_pixels / full_pixels``: the share of the target's
+    in-image silhouette that nothing hides (0 when no pixel is seen).
+    ``truncated``: its 3D box reaches past the image border (or behind the camera),
+    so part of it is cut off by the frame rather than hidden.
     """
 
     target_id: int
@@ -124,6 +127,7 @@ class TargetTruth:
     visible_fraction: float
     bbox_xyxy: tuple[int, int, int, int] | None
     full_bbox_xyxy: tuple[int, int, int, int] | None
+    truncated: bool = False
 
 
 @dataclass
@@ -276,7 +280,7 @@ class World:
             mat = cfg.ground.patch_materials[rng.integers(len(cfg.ground.patch_materials))]
             center = rng.uniform(-cfg.spawn_radius_m, cfg.spawn_radius_m, 2)
             tex.add_patch(mat, center, rng.uniform(6, 25, 2), rng.uniform(0, math.pi))
-        for lot in getattr(self.specs, "lots", []):
+        for lot in getattr(self.specs, "lots", []) if cfg.ground.parking_lot else []:
             tex.add_patch("asphalt", lot["center"], lot["size"], lot["yaw"])
             for m in lot["markings"]:
                 tex.add_marking(m["center"], m["size"], lot["yaw"])
@@ -432,7 +436,10 @@ class World:
         dist = float(np.linalg.norm(np.subtract(target.center_ned_m, pose.pos_ned_m)))
         if (z <= self.camera.near_m).all():
             return None
+        truncated = True
         if (z > self.camera.near_m).all():
+            truncated = bool(uv[:, 0].min() < 0 or uv[:, 1].min() < 0
+                             or uv[:, 0].max() > intr.width or uv[:, 1].max() > intr.height)
             u0 = int(max(0, math.floor(uv[:, 0].min()) - 2))
             v0 = int(max(0, math.floor(uv[:, 1].min()) - 2))
             u1 = int(min(intr.width, math.ceil(uv[:, 0].max()) + 2))
@@ -455,7 +462,8 @@ class World:
             box3d_yaw_rad=target.yaw_rad, distance_m=dist, visible_pixels=visible,
             full_pixels=max(full, visible),
             visible_fraction=visible / max(full, visible),
-            bbox_xyxy=_bbox(vis_mask), full_bbox_xyxy=_bbox(full_mask, u0, v0))
+            bbox_xyxy=_bbox(vis_mask), full_bbox_xyxy=_bbox(full_mask, u0, v0),
+            truncated=truncated)
 
     # ------------------------------------------------------------ lifetime
 

@@ -76,6 +76,7 @@ def test_ground_truth_box_matches_mask_and_3d_box(car_world):
     # nothing hides it: the ghost render of the car alone covers the same pixels
     assert truth.full_bbox_xyxy == truth.bbox_xyxy
     assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
+    assert not truth.truncated
     # the visible box lies inside the projection of the 3D box
     uv, _ = project(target.corners_ned(), pose, shot.intrinsics)
     x1, y1, x2, y2 = truth.bbox_xyxy
@@ -86,6 +87,18 @@ def test_ground_truth_box_matches_mask_and_3d_box(car_world):
     assert abs(target.yaw_rad - math.pi / 2) < 1e-9
     # the image shows red paint where the mask says "car"
     assert shot.image[mask][:, 0].mean() > 1.5 * shot.image[mask][:, 2].mean()
+
+
+def test_target_cut_by_the_image_border_is_truncated_not_occluded(car_world):
+    target = car_world.targets[0]
+    c = target.center_ned_m
+    # look 25° to the left of the car from 6 m: it sits across the right border
+    eye = (c[0] - 6.0, c[1], -1.5)
+    yaw = math.radians(-25)
+    pose = CameraPose.from_gimbal(eye, yaw, 0.0)
+    (truth,) = car_world.render(pose).targets
+    assert truth.truncated and truth.bbox_xyxy[2] == 420
+    assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
 
 
 def test_visible_fraction_behind_a_wall():
