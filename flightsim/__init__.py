@@ -1,5 +1,9 @@
 """The simulated vehicle: JSBSim F450 dynamics, a PX4-style flight controller,
-and (in later modules) the MAVLink autopilot endpoint, world and camera.
+the pybullet world (``world``, ``worldconfig``, ``meshes``, ``ground``), the
+camera (``camera``), its stream (``stream``, ``video``, ``viewer``), collisions
+(``collision``), the teleport vehicle (``teleport``), and (to come) the MAVLink
+autopilot endpoint. Import those modules directly; this package imports only
+the vehicle, so ``import flightsim`` stays free of pybullet.
 
 ``flightsim`` never imports ``perception`` or ``companion``.
 """

@@ -5,6 +5,8 @@
   occluded targets, children, walking persons, each car style, with the
   ground-truth visible boxes drawn.
 * ``vantage world info --world eval --world-seed 3`` — what a layout holds (JSON).
+* ``vantage world render --eye -20 5 -6 --target 0`` — one teleport view to a PNG,
+  with its ground truth printed as JSON lines.
 * ``vantage world stream --world train`` — stream a camera orbiting a target
   over UDP (the SITL's format and port), to try ``vantage view`` with.
 """
@@ -34,6 +36,15 @@ def setup(parser: argparse.ArgumentParser):
     s.add_argument("--worlds", nargs="+", default=["train", "eval"],
                    help="world names or YAML paths")
     s.add_argument("--world-seed", type=int, default=1)
+    r = sub.add_parser("render", help="render one view (teleport) to a PNG, boxes drawn")
+    r.add_argument("--world", default="train")
+    r.add_argument("--world-seed", type=int, default=1)
+    r.add_argument("--eye", type=float, nargs=3, required=True, metavar=("N", "E", "D"),
+                   help="camera position, local NED, m (D negative = up)")
+    r.add_argument("--look-at", type=float, nargs=3, metavar=("N", "E", "D"),
+                   help="point to look at (default: target --target)")
+    r.add_argument("--target", type=int, default=0, help="target id to look at")
+    r.add_argument("--out", default="out/render.png")
     i = sub.add_parser("info", help="print a layout's contents as JSON")
     i.add_argument("--world", default="train")
     i.add_argument("--world-seed", type=int, default=1)
@@ -52,6 +63,22 @@ def run(args: argparse.Namespace) -> int:
     if args.world_cmd == "sheet":
         path = contact_sheet(args.out, args.worlds, args.world_seed)
         print(path)
+    elif args.world_cmd == "render":
+        with World.load(args.world, args.world_seed) as w:
+            if args.look_at is None and not 0 <= args.target < len(w.targets):
+                raise ValueError(f"--target {args.target}: the world has {len(w.targets)} targets")
+            aim = args.look_at or w.targets[args.target].center_ned_m
+            shot = w.render(CameraPose.look_at(args.eye, aim))
+            buf = io.BytesIO()
+            caption = f"{w.config.name} #{w.seed} eye {tuple(args.eye)}"
+            _annotate(shot, caption, None).save(buf, "PNG")
+            from vantage.artifacts import write_bytes_atomic
+
+            print(write_bytes_atomic(args.out, buf.getvalue()))
+            for t in shot.targets:
+                print(json.dumps({"id": t.target_id, "class": t.cls, "bbox_xyxy": t.bbox_xyxy,
+                                  "visible_fraction": round(t.visible_fraction, 3),
+                                  "truncated": t.truncated, "distance_m": round(t.distance_m, 1)}))
     elif args.world_cmd == "info":
         with World.load(args.world, args.world_seed) as w:
             info = w.summary()

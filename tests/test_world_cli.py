@@ -56,3 +56,15 @@ def test_bench_camera_reports_all_numbers():
         assert r[key] > 0
     assert r["frame_latency_ms"]["n"] >= 25 and r["frame_latency_ms"]["p95"] > 0
     assert r["reader"]["dropped"] == 0
+
+
+def test_world_render_writes_png_and_truth(tmp_path, capsys):
+    a = _tiny_world_file(tmp_path, "mini", ["saloon"])
+    out = tmp_path / "one.png"
+    assert main(["world", "render", "--world", a, "--eye", "-15", "0", "-6", "--target", "0",
+                 "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == str(out) and Image.open(out).size == (420, 254)
+    truths = [json.loads(x) for x in lines[1:]]
+    assert any(t["id"] == 0 and t["bbox_xyxy"] for t in truths)
+    assert main(["world", "render", "--world", a, "--eye", "0", "0", "-5", "--target", "99"]) == 2
