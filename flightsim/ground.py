@@ -198,6 +198,12 @@ class GroundSkyRenderer:
             uu, vv = np.meshgrid(self._xu, self._yv)
             self._ray_cache = np.stack([uu, vv, np.ones_like(uu)], -1).reshape(-1, 3)
             self._norm = np.sqrt(uu * uu + vv * vv + 1).astype(np.float32)  # (H, W)
+            # a fixed per-pixel sub-texel jitter (texels, ±0.75): where the ground is
+            # magnified (one texel over several pixels) it turns nearest-texel blocks
+            # into grain at the cost of two additions, where bilinear filtering
+            # measured 2x the ground's cost
+            jit = np.random.default_rng(0x6A17).uniform(-0.75, 0.75, (2, *uu.shape))
+            self._jitter = (jit * self.tex.texel_m).astype(np.float32)
             self._rays_key = key
 
     def haze(self, rgb: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
@@ -265,8 +271,9 @@ class GroundSkyRenderer:
             y = yv[ground]
             an = pos[0] + t * (y * ry[0] + rz[0])
             ae = pos[1] + t * (y * ry[1] + rz[1])
-            n = an[:, None] + (t * np.float32(rx[0]))[:, None] * xu[None, :]
-            e = ae[:, None] + (t * np.float32(rx[1]))[:, None] * xu[None, :]
+            jn, je = self._jitter[0][ground], self._jitter[1][ground]
+            n = an[:, None] + (t * np.float32(rx[0]))[:, None] * xu[None, :] + jn
+            e = ae[:, None] + (t * np.float32(rx[1]))[:, None] * xu[None, :] + je
             c = np.sqrt(y * y + 1)  # ray norm at the image centre column
             # mip level and haze per row, from the distance at the centre column
             # (it grows by at most 1/cos(hfov/2) towards the image edges)
@@ -293,6 +300,7 @@ class GroundSkyRenderer:
             dist = t * dn[ground]
             c = np.sqrt(self._yv[np.nonzero(ground)[0] // w] ** 2 + 1)  # centre-column norm
             lvl = self._level(dist / dn[ground] * c, down[ground])
-            out[ground] = self._ground((pos[0] + t * dg[:, 0]).astype(np.float32),
-                                       (pos[1] + t * dg[:, 1]).astype(np.float32), dist, lvl)
+            jn, je = self._jitter[0].reshape(-1)[ground], self._jitter[1].reshape(-1)[ground]
+            out[ground] = self._ground((pos[0] + t * dg[:, 0] + jn).astype(np.float32),
+                                       (pos[1] + t * dg[:, 1] + je).astype(np.float32), dist, lvl)
         return out.reshape(h, w, 3)
