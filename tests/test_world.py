@@ -215,3 +215,30 @@ def test_frustum_culling_leaves_the_image_unchanged():
         full = w.render(pose, ground_truth=False)
     assert np.array_equal(culled.image, full.image)
     assert np.array_equal(culled.segmentation, full.segmentation)
+
+
+def test_sunlit_face_is_brighter_and_the_shadow_falls_away_from_the_sun():
+    # sun from azimuth 200 deg, 45 deg up (tiny_world_config); a wall facing it
+    az = math.radians(200)
+    wall = {"kind": "wall", "pos_ne_m": [0.0, 0.0], "yaw_deg": 200 + 90, "height_m": 2.0}
+    with World(tiny_world_config([wall], clear_radius_m=0), seed=1) as w:
+        body = w.objects[0].body_id
+        toward = np.array([math.cos(az), math.sin(az)])
+
+        def face_brightness(side):
+            eye = (*(side * 8 * toward), -1.0)
+            shot = w.render(CameraPose.look_at(eye, (0.0, 0.0, -1.0)), ground_truth=False)
+            return shot.image[shot.segmentation == body].mean()
+
+        assert face_brightness(+1) > face_brightness(-1) + 20
+        # ground 2 m from the wall: darker on the side away from the sun
+        pose = CameraPose.from_gimbal((0.0, 0.0, -30.0), 0.0, -math.pi / 2 + 1e-3)
+        img = w.render(pose, ground_truth=False).image.astype(float).mean(axis=2)
+
+        def ground_at(ne):
+            from flightsim.camera import project
+
+            (u, v), = project(np.array([[ne[0], ne[1], 0.0]]), pose, w.intrinsics)[0]
+            return img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].mean()
+
+        assert ground_at(-2 * toward) < 0.8 * ground_at(2 * toward)
