@@ -20,6 +20,7 @@ fraction is an exact ratio of two renders of the same rasteriser.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import pkgutil
@@ -44,6 +45,8 @@ from .frames import (
 )
 from .ground import GroundSkyRenderer, GroundTexture
 from .worldconfig import ObjectConfig, WorldConfig, load_world_config
+
+log = logging.getLogger(__name__)
 
 TARGET_CLASSES = ("car", "person")
 # TinyRenderer shades pixel (i, j) with what lies at its corner (i, j + 1) in camera.py's
@@ -648,6 +651,14 @@ def layout(cfg: WorldConfig, rng: np.random.Generator) -> Layout:
             add(kind, style, spot[0], spot[1], rng.uniform(-math.pi, math.pi))
     for o in pinned:
         out.append(_pinned_spec(o, cfg, rng))
+    wanted = {"car": cfg.population.cars, "person": cfg.population.persons,
+              "tree": cfg.population.trees, "distractor": cfg.population.distractors,
+              "building": cfg.population.buildings}
+    for kind, n in wanted.items():
+        got = sum(1 for sp in out if sp.kind == kind) - sum(1 for o in pinned if o.kind == kind)
+        if got < n:
+            log.warning("world %s: placed %d of %d %ss (no free room within spawn_radius_m)",
+                        cfg.name, got, n, kind)
     return out
 
 

@@ -183,6 +183,10 @@ class ObjectConfig(StrictModel):
                              f"{', '.join(sorted(known))}")
         if self.color is not None:
             _check_rgb(self.color)
+            if self.kind not in ("car", "person"):
+                raise ValueError(f"color is for cars and persons, not {self.kind}")
+        if self.height_m is not None and self.kind not in ("person", "wall"):
+            raise ValueError(f"height_m is for persons and walls, not {self.kind}")
         return self
 
 

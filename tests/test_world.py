@@ -164,6 +164,8 @@ def test_camera_below_ground_is_refused(car_world):
     ("objects:\n  - kind: car\n    pos_ne_m: [1, 2]\n    colour: [1, 0, 0]\n",
      "objects[0].colour", "Extra inputs are not permitted"),
     ("ground:\n  base: lava\n", "ground.base", "unknown material 'lava'"),
+    ("objects:\n  - kind: tree\n    pos_ne_m: [1, 2]\n    height_m: 2\n", "objects[0]",
+     "height_m is for persons and walls"),
 ])
 def test_bad_world_file_names_file_field_reason(tmp_path, text, field, reason):
     path = tmp_path / "bad.yaml"
@@ -242,3 +244,15 @@ def test_sunlit_face_is_brighter_and_the_shadow_falls_away_from_the_sun():
             return img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].mean()
 
         assert ground_at(-2 * toward) < 0.8 * ground_at(2 * toward)
+
+
+def test_crowded_layout_warns_how_many_were_placed(caplog):
+    from flightsim.world import layout
+
+    cfg = tiny_world_config([], car_layout="scattered",
+                            population={"cars": 150, "persons": 0, "trees": 0, "hedges": 0,
+                                        "walls": 0, "buildings": 0, "distractors": 0})
+    specs = layout(cfg, np.random.default_rng(0))
+    placed = sum(s.kind == "car" for s in specs)
+    assert 10 < placed < 150
+    assert f"placed {placed} of 150 cars" in caplog.text
