@@ -202,5 +202,42 @@ class CameraInfo:
         )
 
 
+    # ------------------------------------------------------------ MAVLink fields
+
+    def camera_information_fields(self, time_boot_ms: int) -> dict:
+        """Keyword arguments for pymavlink's ``camera_information_send`` (or
+        ``MAVLink_camera_information_message``): units as MAVLink wants them (mm)."""
+        from pymavlink.dialects.v20 import common as mav
+
+        def name(text: str) -> list[int]:
+            return list(text.encode()[:32].ljust(32, b"\0"))
+
+        return dict(
+            time_boot_ms=int(time_boot_ms), vendor_name=name(self.vendor_name),
+            model_name=name(self.model_name), firmware_version=0,
+            focal_length=float(self.focal_length_mm), sensor_size_h=float(self.sensor_size_h_mm),
+            sensor_size_v=float(self.sensor_size_v_mm), resolution_h=self.resolution_h,
+            resolution_v=self.resolution_v, lens_id=0,
+            flags=mav.CAMERA_CAP_FLAGS_CAPTURE_VIDEO | mav.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM,
+            cam_definition_version=0, cam_definition_uri=b"")
+
+    def video_stream_information_fields(self, stream_id: int = 1) -> dict:
+        """Keyword arguments for ``video_stream_information_send``. MAVLink has no
+        stream type for our own framing (README, "Camera stream format"): the type
+        says UDP (``VIDEO_STREAM_TYPE_RTPUDP``, the nearest), the encoding says
+        unknown, and the name and URI say what it is."""
+        from pymavlink.dialects.v20 import common as mav
+
+        bits_per_frame = self.resolution_h * self.resolution_v * 24 if self.encoding == "raw" \
+            else self.resolution_h * self.resolution_v * 2.4  # JPEG q90: 30.7 KB measured
+        return dict(
+            stream_id=stream_id, count=1, type=mav.VIDEO_STREAM_TYPE_RTPUDP,
+            flags=mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING, framerate=float(self.framerate_hz),
+            resolution_h=self.resolution_h, resolution_v=self.resolution_v,
+            bitrate=int(bits_per_frame * self.framerate_hz), rotation=0,
+            hfov=int(round(self.hfov_deg)), name=f"vantage-{self.encoding}".encode()[:32],
+            uri=self.stream_uri.encode()[:160], encoding=mav.VIDEO_STREAM_ENCODING_UNKNOWN)
+
+
 def intrinsics_of(cfg: CameraConfig) -> Intrinsics:
     return Intrinsics.from_hfov(cfg.width_px, cfg.height_px, math.radians(cfg.hfov_deg))

@@ -108,3 +108,23 @@ def test_render_worker_process_sends_the_same_frames(world):
             assert list(cam.render_done_ns) == [cam.frame_id - 1]
     assert got[True].frame_id == 10 and got[True].time_usec == 123_456
     assert np.array_equal(got[True].image, got[False].image)
+
+
+def test_camera_info_packs_into_mavlink_messages(world):
+    from pymavlink.dialects.v20 import common as mav
+
+    info = CameraInfo.from_config(world.camera, port=5600)
+    link = mav.MAVLink(None, srcSystem=1, srcComponent=100)
+    for msg in (mav.MAVLink_camera_information_message(**info.camera_information_fields(1234)),
+                mav.MAVLink_video_stream_information_message(
+                    **info.video_stream_information_fields())):
+        decoded = link.decode(bytearray(msg.pack(link)))
+        assert decoded.get_type() == msg.get_type()
+    cam = link.decode(bytearray(mav.MAVLink_camera_information_message(
+        **info.camera_information_fields(1234)).pack(link)))
+    assert (cam.resolution_h, cam.resolution_v) == (420, 240)
+    assert cam.focal_length == pytest.approx(info.focal_length_mm, rel=1e-6)
+    assert cam.flags & mav.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM
+    vs = link.decode(bytearray(mav.MAVLink_video_stream_information_message(
+        **info.video_stream_information_fields()).pack(link)))
+    assert vs.uri == "udp://127.0.0.1:5600" and vs.hfov == 78 and vs.framerate == 30.0
