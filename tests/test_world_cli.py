@@ -26,9 +26,9 @@ def test_world_sheet_writes_a_png_of_both_worlds(tmp_path):
     b = _tiny_world_file(tmp_path, "mini_eval", ["van"])
     out = tmp_path / "sheet.png"
     assert main(["world", "sheet", "--out", str(out), "--worlds", a, b]) == 0
-    img = Image.open(out)
-    assert img.width == 4 * 420 and img.height % (240 + 14) == 0
-    assert img.height >= 2 * (240 + 14)
+    with Image.open(out) as img:
+        assert img.width == 4 * 420 and img.height % (240 + 14) == 0
+        assert img.height >= 2 * (240 + 14)
 
 
 def test_world_info_lists_targets(capsys, tmp_path):
@@ -64,7 +64,8 @@ def test_world_render_writes_png_and_truth(tmp_path, capsys):
     assert main(["world", "render", "--world", a, "--eye", "-15", "0", "-6", "--target", "0",
                  "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == str(out) and Image.open(out).size == (420, 254)
+    with Image.open(out) as img:
+        assert lines[0] == str(out) and img.size == (420, 254)
     truths = [json.loads(x) for x in lines[1:]]
     assert any(t["id"] == 0 and t["bbox_xyxy"] for t in truths)
     assert main(["world", "render", "--world", a, "--eye", "0", "0", "-5", "--target", "99"]) == 2
