@@ -53,6 +53,9 @@ class CameraConfig(StrictModel):
     far_m: float = Field(400.0, gt=1)
     renderer: Literal["tiny", "egl"] = Field(
         "tiny", description="tiny: pybullet TinyRenderer (CPU); egl: OpenGL via the EGL plugin")
+    stream_encoding: Literal["raw", "jpeg"] = Field(
+        "raw", description="raw RGB8 (loopback: 0.3 ms to pack) or JPEG (remote links: "
+                           "10x smaller, ~2 ms to encode and ~3 ms to decode at 420x240)")
     jpeg_quality: int = Field(90, ge=10, le=100)
 
 
@@ -180,7 +183,7 @@ class CameraInfo:
 
     @classmethod
     def from_config(cls, cfg: CameraConfig, host: str = "127.0.0.1",
-                    port: int = DEFAULT_VIDEO_PORT, encoding: str = "jpeg") -> CameraInfo:
+                    port: int = DEFAULT_VIDEO_PORT, encoding: str | None = None) -> CameraInfo:
         intr = intrinsics_of(cfg)
         mm_per_px = cfg.sensor_width_mm / cfg.width_px
         return cls(
@@ -195,8 +198,45 @@ class CameraInfo:
             hfov_deg=math.degrees(intr.hfov_rad),
             vfov_deg=math.degrees(intr.vfov_rad),
             stream_uri=f"udp://{host}:{port}",
-            encoding=encoding,
+            encoding=encoding or cfg.stream_encoding,
         )
+
+
+    # ------------------------------------------------------------ MAVLink fields
+
+    def camera_information_fields(self, time_boot_ms: int) -> dict:
+        """Keyword arguments for pymavlink's ``camera_information_send`` (or
+        ``MAVLink_camera_information_message``): units as MAVLink wants them (mm)."""
+        from pymavlink.dialects.v20 import common as mav
+
+        def name(text: str) -> list[int]:
+            return list(text.encode()[:32].ljust(32, b"\0"))
+
+        return dict(
+            time_boot_ms=int(time_boot_ms), vendor_name=name(self.vendor_name),
+            model_name=name(self.model_name), firmware_version=0,
+            focal_length=float(self.focal_length_mm), sensor_size_h=float(self.sensor_size_h_mm),
+            sensor_size_v=float(self.sensor_size_v_mm), resolution_h=self.resolution_h,
+            resolution_v=self.resolution_v, lens_id=0,
+            flags=mav.CAMERA_CAP_FLAGS_CAPTURE_VIDEO | mav.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM,
+            cam_definition_version=0, cam_definition_uri=b"")
+
+    def video_stream_information_fields(self, stream_id: int = 1) -> dict:
+        """Keyword arguments for ``video_stream_information_send``. MAVLink has no
+        stream type for our own framing (README, "Camera stream format"): the type
+        says UDP (``VIDEO_STREAM_TYPE_RTPUDP``, the nearest), the encoding says
+        unknown, and the name and URI say what it is."""
+        from pymavlink.dialects.v20 import common as mav
+
+        bits_per_frame = self.resolution_h * self.resolution_v * 24 if self.encoding == "raw" \
+            else self.resolution_h * self.resolution_v * 2.4  # JPEG q90: 30.7 KB measured
+        return dict(
+            stream_id=stream_id, count=1, type=mav.VIDEO_STREAM_TYPE_RTPUDP,
+            flags=mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING, framerate=float(self.framerate_hz),
+            resolution_h=self.resolution_h, resolution_v=self.resolution_v,
+            bitrate=int(bits_per_frame * self.framerate_hz), rotation=0,
+            hfov=int(round(self.hfov_deg)), name=f"vantage-{self.encoding}".encode()[:32],
+            uri=self.stream_uri.encode()[:160], encoding=mav.VIDEO_STREAM_ENCODING_UNKNOWN)
 
 
 def intrinsics_of(cfg: CameraConfig) -> Intrinsics:

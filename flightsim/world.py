@@ -20,6 +20,7 @@ fraction is an exact ratio of two renders of the same rasteriser.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import pkgutil
@@ -44,6 +45,8 @@ from .frames import (
 )
 from .ground import GroundSkyRenderer, GroundTexture
 from .worldconfig import ObjectConfig, WorldConfig, load_world_config
+
+log = logging.getLogger(__name__)
 
 TARGET_CLASSES = ("car", "person")
 # TinyRenderer shades pixel (i, j) with what lies at its corner (i, j + 1) in camera.py's
@@ -110,7 +113,10 @@ class TargetTruth:
     ``bbox_xyxy``: the visible box from the segmentation buffer, pixel edges
     ``[x1, y1, x2, y2]`` with ``0 <= x1 < x2 <= W`` (None when no pixel is visible).
     ``full_bbox_xyxy``/``full_pixels``: the same for the target alone, unoccluded.
-    ``visible_fraction = visible_pixels / full_pixels`` (0 when out of view).
+    ``visible_fraction = visible_pixels / full_pixels``: the share of the target's
+    in-image silhouette that nothing hides (0 when no pixel is seen).
+    ``truncated``: its 3D box reaches past the image border (or behind the camera),
+    so part of it is cut off by the frame rather than hidden.
     """
 
     target_id: int
@@ -124,6 +130,7 @@ class TargetTruth:
     visible_fraction: float
     bbox_xyxy: tuple[int, int, int, int] | None
     full_bbox_xyxy: tuple[int, int, int, int] | None
+    truncated: bool = False
 
 
 @dataclass
@@ -184,11 +191,23 @@ class Palette:
         return img
 
 
-def _visual_shape(client: int, mesh: M.Mesh, palette: Palette) -> int:
-    return pb.createVisualShape(
-        pb.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.ravel().tolist(),
-        uvs=palette.uvs(mesh.colors).tolist(), normals=mesh.normals.tolist(),
-        physicsClientId=client)
+def _visual_shape(client: int, mesh: M.Mesh, palette: Palette,
+                  obj_dir: str | None = None) -> int:
+    """One visual shape for ``mesh``. TinyRenderer takes the arrays directly; the
+    EGL plugin only loads meshes from files, so with ``obj_dir`` the mesh is
+    written there as a Wavefront OBJ first."""
+    uvs = palette.uvs(mesh.colors)
+    if obj_dir is None:
+        return pb.createVisualShape(
+            pb.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.ravel().tolist(),
+            uvs=uvs.tolist(), normals=mesh.normals.tolist(), physicsClientId=client)
+    fd, path = tempfile.mkstemp(suffix=".obj", dir=obj_dir)
+    with os.fdopen(fd, "w") as f:
+        f.writelines(f"v {x:.5f} {y:.5f} {z:.5f}\n" for x, y, z in mesh.vertices)
+        f.writelines(f"vt {u:.6f} {v:.6f}\n" for u, v in uvs)
+        f.writelines(f"vn {x:.5f} {y:.5f} {z:.5f}\n" for x, y, z in mesh.normals)
+        f.writelines(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}\n" for a, b, c in mesh.faces + 1)
+    return pb.createVisualShape(pb.GEOM_MESH, fileName=path, physicsClientId=client)
 
 
 def _load_texture(client: int, palette: Palette) -> int:
@@ -219,6 +238,7 @@ class World:
         self.collision_client = pb.connect(pb.DIRECT)
         self._ghosts: dict[int, tuple[int, int]] = {}  # target id → (client, body)
         self._egl_plugin = None
+        self._obj_dir = None  # EGL only: where the meshes are written as OBJ files
         try:
             if self.camera.renderer == "egl":
                 self._load_egl()
@@ -248,6 +268,8 @@ class World:
             raise RuntimeError("could not load pybullet's EGL renderer (no libEGL?); "
                                "use renderer: tiny")
         self._egl_plugin = pid
+        self._obj_tmp = tempfile.TemporaryDirectory(prefix="vantage_world_")
+        self._obj_dir = self._obj_tmp.name
 
     def _build(self, rng: np.random.Generator) -> None:
         cfg = self.config
@@ -261,7 +283,7 @@ class World:
             mat = cfg.ground.patch_materials[rng.integers(len(cfg.ground.patch_materials))]
             center = rng.uniform(-cfg.spawn_radius_m, cfg.spawn_radius_m, 2)
             tex.add_patch(mat, center, rng.uniform(6, 25, 2), rng.uniform(0, math.pi))
-        for lot in getattr(self.specs, "lots", []):
+        for lot in getattr(self.specs, "lots", []) if cfg.ground.parking_lot else []:
             tex.add_patch("asphalt", lot["center"], lot["size"], lot["yaw"])
             for m in lot["markings"]:
                 tex.add_marking(m["center"], m["size"], lot["yaw"])
@@ -270,7 +292,7 @@ class World:
             model = build_model(spec, cfg, rng)
             built.append((spec, model))
         for spec, model in built:
-            vis = _visual_shape(c, model.mesh, self.palette)
+            vis = _visual_shape(c, model.mesh, self.palette, self._obj_dir)
             n, e = spec.pos_ne_m
             pos = ned_to_enu((n, e, 0.0))
             orn = quat_ned_frd_to_enu_flu(euler_to_quat(0.0, 0.0, spec.yaw_rad))
@@ -306,6 +328,14 @@ class World:
                     center_ned_m=tuple(float(x) for x in obj.points_ned(center_local[None])[0]),
                     size_m=tuple(float(x) for x in hi - lo), yaw_rad=obj.spec.yaw_rad))
         self._target_by_body = {t.body_id: t for t in self.targets}
+        # bounding spheres for frustum culling (centre NED, radius)
+        spheres = []
+        for obj in self.objects:
+            lo, hi = obj.model.bounds()
+            spheres.append((obj.points_ned(((lo + hi) / 2)[None])[0], np.linalg.norm(hi - lo) / 2))
+        self._sphere_c = np.array([c for c, _ in spheres]).reshape(-1, 3)
+        self._sphere_r = np.array([r for _, r in spheres])
+        self._shown = np.ones(len(self.objects), bool)
 
     def _ghost(self, target: Target) -> tuple[int, int]:
         """A client holding only ``target`` (same mesh, pose, texture)."""
@@ -315,7 +345,7 @@ class World:
             if self._egl_plugin is not None:
                 loader = pkgutil.get_loader("eglRenderer")
                 pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=g)
-            vis = _visual_shape(g, obj.model.mesh, self.palette)
+            vis = _visual_shape(g, obj.model.mesh, self.palette, self._obj_dir)
             pos, orn = pb.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
             body = pb.createMultiBody(0, -1, vis, pos, orn, physicsClientId=g)
             self._ghosts[target.target_id] = (g, body)
@@ -339,6 +369,28 @@ class World:
         return (np.asarray(rgba, np.uint8).reshape(*shape, 4), np.asarray(depth, np.float32)
                 .reshape(shape), np.asarray(seg, np.int32).reshape(shape))
 
+    def _cull(self, pose: CameraPose, intr: Intrinsics) -> None:
+        """Hide (alpha 0, which TinyRenderer and EGL skip entirely) the objects whose
+        bounding sphere is outside the view frustum: out-of-view triangles cost
+        TinyRenderer ~0.2 µs each, a whole frame's worth for a large world."""
+        if not len(self._sphere_r):
+            return
+        pc = pose.to_camera(self._sphere_c)
+        r = self._sphere_r
+        m = 2.0  # px of margin
+        planes = np.array([[1.0, 0.0, (intr.cx + m) / intr.fx],
+                           [-1.0, 0.0, (intr.width - intr.cx + m) / intr.fx],
+                           [0.0, 1.0, (intr.cy + m) / intr.fy],
+                           [0.0, -1.0, (intr.height - intr.cy + m) / intr.fy]])
+        planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+        inside = (pc @ planes.T > -r[:, None]).all(axis=1)
+        inside &= (pc[:, 2] + r > self.camera.near_m) & (pc[:, 2] - r < self.camera.far_m)
+        for i in np.flatnonzero(inside != self._shown):
+            pb.changeVisualShape(self.objects[i].body_id, -1,
+                                 rgbaColor=(1, 1, 1, 1 if inside[i] else 0),
+                                 physicsClientId=self.client)
+        self._shown = inside
+
     def render(self, pose: CameraPose, intrinsics: Intrinsics | None = None,
                ground_truth: bool = True) -> Render:
         """Render the world from ``pose`` (teleport: nothing moves, no physics).
@@ -351,6 +403,7 @@ class World:
         if pose.pos_ned_m[2] >= -0.05:
             raise ValueError(f"camera must be above the ground (down < -0.05 m), got "
                              f"pos_ned_m {pose.pos_ned_m}")
+        self._cull(pose, intr)
         rgba, zbuf, seg = self._raw(self.client, pose, intr)
         out = self.ground.render(intr, pose.pos_ned_m, np.array(quat_to_matrix(pose.q_ned_cam)))
         obj_mask = seg >= 0
@@ -364,7 +417,7 @@ class World:
         np.multiply(out, 255, out=out)
         out += 0.5
         image = out.astype(np.uint8)
-        shot = Render(image, pose, intr, np.where(obj_mask, seg, -1), zbuf, self.camera.near_m,
+        shot = Render(image, pose, intr, seg, zbuf, self.camera.near_m,
                       self.camera.far_m)
         if ground_truth:
             shot.targets = [t for t in (self._truth(tg, shot) for tg in self.targets) if t]
@@ -386,7 +439,10 @@ class World:
         dist = float(np.linalg.norm(np.subtract(target.center_ned_m, pose.pos_ned_m)))
         if (z <= self.camera.near_m).all():
             return None
+        truncated = True
         if (z > self.camera.near_m).all():
+            truncated = bool(uv[:, 0].min() < 0 or uv[:, 1].min() < 0
+                             or uv[:, 0].max() > intr.width or uv[:, 1].max() > intr.height)
             u0 = int(max(0, math.floor(uv[:, 0].min()) - 2))
             v0 = int(max(0, math.floor(uv[:, 1].min()) - 2))
             u1 = int(min(intr.width, math.ceil(uv[:, 0].max()) + 2))
@@ -409,7 +465,8 @@ class World:
             box3d_yaw_rad=target.yaw_rad, distance_m=dist, visible_pixels=visible,
             full_pixels=max(full, visible),
             visible_fraction=visible / max(full, visible),
-            bbox_xyxy=_bbox(vis_mask), full_bbox_xyxy=_bbox(full_mask, u0, v0))
+            bbox_xyxy=_bbox(vis_mask), full_bbox_xyxy=_bbox(full_mask, u0, v0),
+            truncated=truncated)
 
     # ------------------------------------------------------------ lifetime
 
@@ -418,6 +475,9 @@ class World:
             if pb.isConnected(physicsClientId=g):
                 pb.disconnect(physicsClientId=g)
         self._ghosts.clear()
+        if getattr(self, "_obj_tmp", None) is not None:
+            self._obj_tmp.cleanup()
+            self._obj_tmp = None
         for attr in ("client", "collision_client"):
             cid = getattr(self, attr, None)
             if cid is not None and pb.isConnected(physicsClientId=cid):
@@ -591,6 +651,14 @@ def layout(cfg: WorldConfig, rng: np.random.Generator) -> Layout:
             add(kind, style, spot[0], spot[1], rng.uniform(-math.pi, math.pi))
     for o in pinned:
         out.append(_pinned_spec(o, cfg, rng))
+    wanted = {"car": cfg.population.cars, "person": cfg.population.persons,
+              "tree": cfg.population.trees, "distractor": cfg.population.distractors,
+              "building": cfg.population.buildings}
+    for kind, n in wanted.items():
+        got = sum(1 for sp in out if sp.kind == kind) - sum(1 for o in pinned if o.kind == kind)
+        if got < n:
+            log.warning("world %s: placed %d of %d %ss (no free room within spawn_radius_m)",
+                        cfg.name, got, n, kind)
     return out
 
 

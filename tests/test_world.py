@@ -76,6 +76,7 @@ def test_ground_truth_box_matches_mask_and_3d_box(car_world):
     # nothing hides it: the ghost render of the car alone covers the same pixels
     assert truth.full_bbox_xyxy == truth.bbox_xyxy
     assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
+    assert not truth.truncated
     # the visible box lies inside the projection of the 3D box
     uv, _ = project(target.corners_ned(), pose, shot.intrinsics)
     x1, y1, x2, y2 = truth.bbox_xyxy
@@ -86,6 +87,18 @@ def test_ground_truth_box_matches_mask_and_3d_box(car_world):
     assert abs(target.yaw_rad - math.pi / 2) < 1e-9
     # the image shows red paint where the mask says "car"
     assert shot.image[mask][:, 0].mean() > 1.5 * shot.image[mask][:, 2].mean()
+
+
+def test_target_cut_by_the_image_border_is_truncated_not_occluded(car_world):
+    target = car_world.targets[0]
+    c = target.center_ned_m
+    # look 25° to the left of the car from 6 m: it sits across the right border
+    eye = (c[0] - 6.0, c[1], -1.5)
+    yaw = math.radians(-25)
+    pose = CameraPose.from_gimbal(eye, yaw, 0.0)
+    (truth,) = car_world.render(pose).targets
+    assert truth.truncated and truth.bbox_xyxy[2] == 420
+    assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
 
 
 def test_visible_fraction_behind_a_wall():
@@ -131,10 +144,12 @@ def test_ground_fast_path_matches_general_path(car_world):
     pose = CameraPose.from_gimbal((0.0, 0.0, -8.0), 0.3, math.radians(-25))
     r = np.array(quat_to_matrix(pose.q_ned_cam))
     g = car_world.ground
+    g.ray_norm(car_world.intrinsics)  # fills the per-intrinsics ray cache
     fast = g._render_rows(car_world.intrinsics, pose.pos_ned_m, r)
     slow = g._render_general(car_world.intrinsics, pose.pos_ned_m, r)
     diff = np.abs(fast - slow)
-    assert np.median(diff) < 1e-4 and np.mean(diff) < 0.01
+    # the fast path takes haze per row (centre-column distance): ~0.4/255 apart
+    assert np.median(diff) < 0.005 and np.mean(diff) < 0.01
 
 
 def test_camera_below_ground_is_refused(car_world):
@@ -149,6 +164,8 @@ def test_camera_below_ground_is_refused(car_world):
     ("objects:\n  - kind: car\n    pos_ne_m: [1, 2]\n    colour: [1, 0, 0]\n",
      "objects[0].colour", "Extra inputs are not permitted"),
     ("ground:\n  base: lava\n", "ground.base", "unknown material 'lava'"),
+    ("objects:\n  - kind: tree\n    pos_ne_m: [1, 2]\n    height_m: 2\n", "objects[0]",
+     "height_m is for persons and walls"),
 ])
 def test_bad_world_file_names_file_field_reason(tmp_path, text, field, reason):
     path = tmp_path / "bad.yaml"
@@ -164,3 +181,78 @@ def test_shipped_worlds_differ_train_vs_eval():
     assert set(ev.styles.car_styles) - set(train.styles.car_styles)  # held-out styles
     assert not set(map(tuple, ev.styles.car_colors)) & set(map(tuple, train.styles.car_colors))
     assert train.ground.base != ev.ground.base
+
+
+def test_egl_renderer_matches_tiny_renderer_where_available():
+    import pkgutil
+
+    from flightsim.camera import CameraConfig
+
+    if pkgutil.get_loader("eglRenderer") is None:
+        pytest.skip("pybullet built without the EGL plugin")
+    cfg = tiny_world_config([CAR])
+    try:
+        egl = World(cfg, seed=3, camera=CameraConfig(renderer="egl"))
+    except RuntimeError as err:  # no libEGL on this machine
+        pytest.skip(str(err))
+    with egl, World(cfg, seed=3) as tiny:
+        pose = CameraPose.look_at((0.0, -4.0, -5.0), tiny.targets[0].center_ned_m)
+        a, b = egl.render(pose), tiny.render(pose)
+    assert a.targets[0].bbox_xyxy is not None
+    assert np.abs(np.subtract(a.targets[0].bbox_xyxy, b.targets[0].bbox_xyxy)).max() <= 1
+    assert np.abs(a.image.astype(int) - b.image).mean() < 6
+
+
+def test_frustum_culling_leaves_the_image_unchanged():
+    cfg = load_world_config("train")
+    small = cfg.model_copy(update={"ground": cfg.ground.model_copy(update={"texture_size": 512})})
+    with World(small, seed=4) as w:
+        pose = CameraPose.look_at((-30.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+        culled = w.render(pose, ground_truth=False)
+        assert 0 < w._shown.sum() < len(w.objects)  # some objects were hidden
+        for o in w.objects:
+            pb.changeVisualShape(o.body_id, -1, rgbaColor=(1, 1, 1, 1), physicsClientId=w.client)
+        w._shown[:] = True
+        w._cull = lambda pose, intr: None
+        full = w.render(pose, ground_truth=False)
+    assert np.array_equal(culled.image, full.image)
+    assert np.array_equal(culled.segmentation, full.segmentation)
+
+
+def test_sunlit_face_is_brighter_and_the_shadow_falls_away_from_the_sun():
+    # sun from azimuth 200 deg, 45 deg up (tiny_world_config); a wall facing it
+    az = math.radians(200)
+    wall = {"kind": "wall", "pos_ne_m": [0.0, 0.0], "yaw_deg": 200 + 90, "height_m": 2.0}
+    with World(tiny_world_config([wall], clear_radius_m=0), seed=1) as w:
+        body = w.objects[0].body_id
+        toward = np.array([math.cos(az), math.sin(az)])
+
+        def face_brightness(side):
+            eye = (*(side * 8 * toward), -1.0)
+            shot = w.render(CameraPose.look_at(eye, (0.0, 0.0, -1.0)), ground_truth=False)
+            return shot.image[shot.segmentation == body].mean()
+
+        assert face_brightness(+1) > face_brightness(-1) + 20
+        # ground 2 m from the wall: darker on the side away from the sun
+        pose = CameraPose.from_gimbal((0.0, 0.0, -30.0), 0.0, -math.pi / 2 + 1e-3)
+        img = w.render(pose, ground_truth=False).image.astype(float).mean(axis=2)
+
+        def ground_at(ne):
+            from flightsim.camera import project
+
+            (u, v), = project(np.array([[ne[0], ne[1], 0.0]]), pose, w.intrinsics)[0]
+            return img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].mean()
+
+        assert ground_at(-2 * toward) < 0.8 * ground_at(2 * toward)
+
+
+def test_crowded_layout_warns_how_many_were_placed(caplog):
+    from flightsim.world import layout
+
+    cfg = tiny_world_config([], car_layout="scattered",
+                            population={"cars": 150, "persons": 0, "trees": 0, "hedges": 0,
+                                        "walls": 0, "buildings": 0, "distractors": 0})
+    specs = layout(cfg, np.random.default_rng(0))
+    placed = sum(s.kind == "car" for s in specs)
+    assert 10 < placed < 150
+    assert f"placed {placed} of 150 cars" in caplog.text

@@ -32,6 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport)",
              "perception.eval_teleport:setup"),
     "train": ("train a model: vantage train detector | nav", "perception.cli:setup_train"),
+    "world": ("inspect worlds: contact sheet, layout info, demo stream",
+              "flightsim.world_cli:setup"),
+    "view": ("watch the camera stream in a browser (MJPEG over HTTP) or save frames",
+             "flightsim.viewer:setup"),
 }
 
 
