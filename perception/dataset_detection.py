@@ -49,7 +49,8 @@ class DetectionDatasetConfig(StrictModel):
     max_radius_m: float = Field(60.0, gt=0)
     altitudes_m: tuple[float, ...] = (3.0, 6.0, 10.0, 15.0)
     random_pose_fraction: float = Field(0.15, ge=0, le=1)
-    aim_jitter_m: float = Field(0.25, ge=0, description="aim offset, × distance × this")
+    aim_jitter: float = Field(0.0625, ge=0, le=0.5,
+                              description="aim offset, as a fraction of the target distance")
     min_box_px: int = Field(3, ge=1, description="smaller visible boxes are ignored")
     min_visible_fraction: float = Field(0.2, ge=0, le=1)
     seed: int = 0
@@ -82,7 +83,7 @@ def sample_pose(world, cfg: DetectionDatasetConfig, rng: np.random.Generator):
     c = target.center_ned_m
     eye = (c[0] + radius * math.cos(angle), c[1] + radius * math.sin(angle), -alt)
     dist = math.dist(eye, c)
-    j = cfg.aim_jitter_m * dist * 0.25
+    j = cfg.aim_jitter * dist
     aim = (c[0] + rng.uniform(-j, j), c[1] + rng.uniform(-j, j),
            c[2] + rng.uniform(-j, j) * 0.5)
     return CameraPose.look_at(eye, aim)
