@@ -17,6 +17,18 @@ import numpy as np
 import torch
 
 
+def _held_out_ece(det, val, dets, scores, correct):
+    """ECE of the checkpoint's kind of calibration, fitted on the other val worlds."""
+    from .calibration import FITTERS, expected_calibration_error
+    from .train_detector import cross_fitted, detection_worlds
+
+    kind = (det.meta.get("calibration") or {}).get("kind")
+    if kind is None:
+        return None
+    held = cross_fitted(FITTERS[kind], scores, correct, detection_worlds(val, dets))
+    return round(expected_calibration_error(held, correct), 4)
+
+
 def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str = "data/detection",
                    frames: int = 200) -> dict:
     from .calibration import expected_calibration_error
@@ -60,8 +72,8 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str = "data/dete
             "map50_by_distance": {k: v["map50"] for k, v in m.items()
                                   if k.startswith("distance_")},
             "ece_before": round(expected_calibration_error(s, c), 4),
-            "ece_after": (round(expected_calibration_error(det.calibration(s), c), 4)
-                          if det.calibration is not None else None),
+            "ece_after": _held_out_ece(det, val, dets, s, c),
+            "ece_after_method": "calibration refitted on the other val worlds, per world",
             "quality_source": f"measured now on {data}/val.json ({len(val)} images)",
         })
     else:

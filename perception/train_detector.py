@@ -152,34 +152,85 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
         write_bytes_atomic(state_path, buf.getvalue())
         _write_log(log_path, log_rows)
 
-    # ---- evaluate, calibrate, save
-    model.eval()
-    raw = SSDVGGDetector(model=model, config=model_cfg, threads=cfg.threads, device="cpu")
-    dets = run_detector(raw, val_set, progress=progress)
-    metrics = evaluate(raw, val_set, detections=dets)
-    scores, correct = score_correct_pairs(val_set, dets)
     meta: dict = {
         "classes": list(model_cfg.classes), "input_hw": list(model_cfg.image_hw),
         "normalisation": {"mean": list(model_cfg.image_mean), "std": list(model_cfg.image_std),
                           "scale": "1/255, RGB"},
-        "train_config": cfg.model_dump(mode="json"), "metrics": metrics,
+        "train_config": cfg.model_dump(mode="json"),
         "command": command or " ".join(sys.argv), "log": log_rows,
         "n_train_images": len(train_set), "n_val_images": len(val_set),
     }
+    model.eval()
+    return evaluate_and_calibrate(model, model_cfg, meta, val_set, out, cfg.calibration,
+                                  cfg.threads, progress)
+
+
+def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
+                           val_set: CocoDetectionDataset, out: Path, kind: str,
+                           threads: int = 2, progress: bool = False) -> dict:
+    """Evaluate on val (mAP, binned), calibrate, save the checkpoint and sidecar.
+
+    The calibration shipped is fitted on all val detections; ``ece_after`` is
+    measured *held out*: fitted on the other val worlds, applied to each world
+    (cross-fitting by world), so it is not the in-sample fit error.
+    """
+    raw = SSDVGGDetector(model=model, config=model_cfg, threads=threads, device="cpu",
+                         calibrate=False)
+    dets = run_detector(raw, val_set, progress=progress)
+    meta["metrics"] = evaluate(raw, val_set, detections=dets)
+    scores, correct = score_correct_pairs(val_set, dets)
     meta["ece_before"] = expected_calibration_error(scores, correct)
-    if cfg.calibration != "none" and len(scores) >= 2:
-        cal = FITTERS[cfg.calibration](scores, correct)
+    meta.pop("calibration", None)
+    meta.pop("ece_after", None)
+    if kind != "none" and len(scores) >= 2:
+        groups = detection_worlds(val_set, dets)
+        method = f"{kind} fitted on the other val worlds, applied per world"
+        if len(set(groups.tolist())) < 2:  # one val world: 2-fold by image instead
+            groups = np.asarray([i % 2 for i, d in enumerate(dets) for _ in d])
+            method = f"{kind}, 2-fold cross-fitted by image (one val world)"
+        held_out = cross_fitted(FITTERS[kind], scores, correct, groups)
+        cal = FITTERS[kind](scores, correct)
         meta["calibration"] = cal.to_dict()
-        meta["ece_after"] = expected_calibration_error(cal(scores), correct)
+        meta["ece_after"] = expected_calibration_error(held_out, correct)
+        meta["ece_after_in_sample"] = expected_calibration_error(cal(scores), correct)
+        meta["ece_after_method"] = method
         reliability_diagram(scores, correct, out.with_suffix(".reliability.png"),
-                            title=f"ssd-vgg on val ({cfg.calibration})",
-                            calibrated_scores=cal(scores))
+                            title=f"ssd-vgg on val worlds ({kind}, held out per world)",
+                            calibrated_scores=held_out)
     save_checkpoint(out, model, model_cfg, meta)
-    sidecar = {k: meta[k] for k in ("classes", "input_hw", "metrics", "command",
-                                    "ece_before") if k in meta}
-    sidecar.update({k: meta.get(k) for k in ("ece_after", "calibration", "train_config")})
+    sidecar = {k: meta.get(k) for k in ("classes", "input_hw", "metrics", "command",
+                                        "ece_before", "ece_after", "ece_after_in_sample",
+                                        "ece_after_method", "calibration", "train_config",
+                                        "recalibrated_by")}
     write_text_atomic(out.with_suffix(".json"), json.dumps(sidecar, indent=2, default=str))
     return sidecar
+
+
+def detection_worlds(dataset: CocoDetectionDataset, detections) -> np.ndarray:
+    """The world seed of every detection's image (for cross-fitting by world)."""
+    return np.asarray([im.get("world_seed", 0) for im, dets in zip(dataset.images, detections,
+                                                                   strict=True)
+                       for _ in dets])
+
+
+def cross_fitted(fit, scores: np.ndarray, correct: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Each group's scores calibrated by a map fitted on the other groups."""
+    out = np.array(scores, dtype=np.float64)
+    for g in np.unique(groups):
+        m = groups == g
+        if (~m).sum() >= 2:
+            out[m] = fit(scores[~m], correct[~m])(scores[m])
+    return out
+
+
+def recalibrate(checkpoint: str | Path, data: str | Path, kind: str, command: str) -> dict:
+    """Re-evaluate and re-calibrate a trained checkpoint on ``data``'s val split."""
+    from .ssd_vgg import load_checkpoint
+
+    model, model_cfg, meta = load_checkpoint(checkpoint)
+    meta["recalibrated_by"] = command
+    return evaluate_and_calibrate(model, model_cfg, meta, CocoDetectionDataset(data, "val"),
+                                  Path(checkpoint), kind)
 
 
 def setup(parser: argparse.ArgumentParser):
@@ -191,11 +242,18 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
                         default="isotonic")
+    parser.add_argument("--recalibrate", action="store_true",
+                        help="only re-evaluate and re-calibrate the trained --out checkpoint")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping
 
+        if args.recalibrate:
+            result = recalibrate(args.out, args.data, args.calibration,
+                                 "vantage " + " ".join(sys.argv[1:]))
+            print(json.dumps({k: result[k] for k in ("ece_before", "ece_after") if k in result}))
+            return 0
         cfg = validate_mapping(TrainConfig, {
             "data": args.data, "out": args.out, "epochs": args.epochs,
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,

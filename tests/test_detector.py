@@ -91,6 +91,9 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     det = SSDVGGDetector(checkpoint=out)
     assert det.classes == ("car", "person") and det.calibration is not None
     assert det.meta["command"] == "test" and "ece_before" in det.meta
+    # held-out ECE (one val world here: 2-fold by image), not the in-sample fit
+    assert "2-fold" in det.meta["ece_after_method"]
+    assert det.meta["ece_after"] >= 0 and "ece_after_in_sample" in det.meta
     assert out.with_suffix(".reliability.png").stat().st_size > 5000
     # resume: a finished state resumes to nothing new and gives the same model
     result2 = train(cfg, progress=False, command="test")
@@ -166,6 +169,20 @@ def test_calibration_maths():
         TemperatureCalibration.fit([0.5], [True])
     with pytest.raises(ValueError):
         calibration_from_dict({"kind": "platt"})
+
+
+def test_cross_fitted_calibration_is_held_out():
+    from perception.train_detector import cross_fitted
+
+    rng = np.random.default_rng(1)
+    s = rng.uniform(0, 1, 3000)
+    y = rng.uniform(0, 1, 3000) < s ** 2
+    groups = np.arange(3000) % 3
+    held = cross_fitted(IsotonicCalibration.fit, s, y, groups)
+    in_sample = IsotonicCalibration.fit(s, y)(s)
+    assert expected_calibration_error(held, y) < expected_calibration_error(s, y) / 2
+    # isotonic regression fits its own sample better than unseen data
+    assert expected_calibration_error(in_sample, y) <= expected_calibration_error(held, y)
 
 
 def test_match_detections_greedy_by_score():
