@@ -52,6 +52,7 @@ class TrainConfig(StrictModel):
     calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
     threads: int = Field(2, ge=1, le=64)
     max_steps_per_epoch: int | None = Field(None, ge=1)
+    init: str | None = Field(None, description="warm start from this ssd-vgg checkpoint")
 
 
 def _augment(image: np.ndarray, boxes: np.ndarray, rng: random.Random, cfg: TrainConfig):
@@ -97,6 +98,13 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
                              extra_width=cfg.extra_width)
     torch.manual_seed(cfg.seed)
     model = build_model(model_cfg)
+    if cfg.init:
+        from .ssd_vgg import load_checkpoint
+
+        init_model, init_cfg, _ = load_checkpoint(cfg.init)
+        if init_cfg.classes != model_cfg.classes or init_cfg.widths != model_cfg.widths:
+            raise ValueError(f"{cfg.init}: classes/widths differ from this training config")
+        model.load_state_dict(init_model.state_dict())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     if cfg.max_steps_per_epoch:
@@ -240,6 +248,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--init", default=None, help="warm start from this checkpoint")
     parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
                         default="isotonic")
     parser.add_argument("--recalibrate", action="store_true",
@@ -256,7 +265,7 @@ def setup(parser: argparse.ArgumentParser):
             return 0
         cfg = validate_mapping(TrainConfig, {
             "data": args.data, "out": args.out, "epochs": args.epochs,
-            "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+            "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration}, "command line")
         result = train(cfg, progress=not args.no_progress, command="vantage " +
                        " ".join(sys.argv[1:]))
