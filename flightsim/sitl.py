@@ -181,6 +181,15 @@ def setup(parser: argparse.ArgumentParser):
                         help="port the API link sends to (default 14540+I; 0: none)")
     parser.add_argument("--gcs-target", type=int, default=None,
                         help="port the GCS link sends to (default 14550; 0: none)")
+    parser.add_argument("--world", default=None,
+                        help="attach a world (configs/worlds/NAME.yaml or a .yaml path): camera "
+                             "stream, collisions, CAMERA_INFORMATION")
+    parser.add_argument("--world-seed", type=int, default=0, help="layout seed of --world")
+    parser.add_argument("--camera-pitch", type=float, default=None,
+                        help="gimbal pitch in deg (negative down) until one is commanded")
+    parser.add_argument("--video-port", type=int, default=5600,
+                        help="UDP port the camera frames are sent to on --video-host")
+    parser.add_argument("--video-host", default="127.0.0.1", help="host the frames go to")
     return run_cli
 
 
@@ -192,6 +201,20 @@ def run_cli(args: argparse.Namespace) -> int:
                        gcs_port=args.gcs_port, api_target=args.api_target,
                        gcs_target=args.gcs_target)
     sitl = Sitl(opts)
+    attached = None
+    if args.world is not None:
+        from .sitl_world import attach_world
+
+        try:
+            attached = attach_world(sitl, args.world, seed=args.world_seed,
+                                    camera_pitch_deg=args.camera_pitch,
+                                    video_dests=[(args.video_host, args.video_port)])
+        except BaseException:
+            sitl.close()
+            raise
+        print(f"vantage sim: world {attached.world.config.name} seed {args.world_seed}, "
+              f"{len(attached.world.targets)} targets, camera frames to udp "
+              f"{args.video_host}:{args.video_port}", flush=True)
     links = ", ".join(f"{lk.name} {lk.sock.getsockname()[1]}->{lk.target[1] if lk.target else '-'}"
                       for lk in sitl.endpoint.links)
     print(f"vantage sim: sysid {1 + opts.instance}, udp {links}, speed factor "
@@ -210,6 +233,8 @@ def run_cli(args: argparse.Namespace) -> int:
               f"messages, dropped bad_crc={c.bad_crc} bad_signature={c.bad_signature} "
               f"malformed={c.malformed} truncated={c.truncated} unknown={c.unknown}", flush=True)
         sitl.close()
+        if attached is not None:
+            attached.close()
     return 0
 
 
