@@ -19,12 +19,15 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from pymavlink import mavutil
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, extensions) before pymavlink loads
+
+from pymavlink import mavutil  # noqa: E402
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink

@@ -1,0 +1,158 @@
+"""companion.link / companion.vehicle against a scripted fake autopilot over UDP:
+ACCEPTED returns, a refusal raises CommandDenied, silence raises LinkTimeout after
+the retries; heartbeats as an onboard controller; pilot override detection."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from companion.link import COMPANION_COMPID, CommandDenied, Link, LinkTimeout
+from companion.vehicle import PilotOverride, Vehicle, mode_name
+
+mavlink = mavutil.mavlink
+OFFBOARD = 6 << 16
+HOLD = (4 << 16) | (3 << 24)
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class FakeAutopilot:
+    """Sends heartbeats (sysid 1, compid 1) and answers COMMAND_LONG per ``results``
+    (command -> MAV_RESULT; a command not in it gets no answer at all)."""
+
+    def __init__(self, port: int, results: dict[int, int]):
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                               source_component=1, dialect="common")
+        self.results = results
+        self.received: list = []
+        self.custom_mode = HOLD
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        last_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last_hb > 0.1:
+                last_hb = now
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
+                                             mavlink.MAV_AUTOPILOT_PX4,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                             self.custom_mode, mavlink.MAV_STATE_STANDBY)
+            m = self.conn.recv_match(blocking=True, timeout=0.02)
+            if m is None:
+                continue
+            self.received.append(m)
+            if m.get_type() == "COMMAND_LONG" and m.command in self.results:
+                self.conn.mav.command_ack_send(m.command, self.results[m.command], 0, 0,
+                                               m.get_srcSystem(), m.get_srcComponent())
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(2)
+        self.conn.close()
+
+
+@pytest.fixture
+def pair():
+    made = []
+
+    def make(results):
+        port = free_port()
+        link = Link(f"udpin:127.0.0.1:{port}", heartbeat_hz=10.0).start()
+        ap = FakeAutopilot(port, results)
+        made.append((link, ap))
+        link.wait_heartbeat(5.0)
+        return link, ap
+
+    try:
+        yield make
+    finally:
+        for link, ap in made:
+            link.close()
+            ap.close()
+
+
+def test_accepted_command_returns_and_heartbeats_say_onboard_controller(pair):
+    link, ap = pair({400: mavlink.MAV_RESULT_ACCEPTED})
+    link.command(400, 1, timeout_s=1.0)
+    time.sleep(0.3)
+    hbs = [m for m in ap.received if m.get_type() == "HEARTBEAT"]
+    assert hbs, "no companion heartbeat"
+    assert hbs[0].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hbs[0].autopilot == mavlink.MAV_AUTOPILOT_INVALID
+    assert hbs[0].get_srcComponent() == COMPANION_COMPID
+    cmds = [m for m in ap.received if m.get_type() == "COMMAND_LONG"]
+    assert len(cmds) == 1 and cmds[0].param1 == 1 and cmds[0].target_system == 1
+
+
+def test_denied_command_raises_command_denied(pair):
+    link, _ = pair({176: mavlink.MAV_RESULT_DENIED})
+    with pytest.raises(CommandDenied) as err:
+        link.command(176, 1, 6, 0, timeout_s=1.0)
+    assert err.value.command == 176 and err.value.result == mavlink.MAV_RESULT_DENIED
+    assert "DO_SET_MODE" in str(err.value) and "DENIED" in str(err.value)
+
+
+def test_unanswered_command_is_retried_then_link_timeout(pair):
+    link, ap = pair({})
+    t0 = time.monotonic()
+    with pytest.raises(LinkTimeout) as err:
+        link.command(21, timeout_s=0.3, retries=3)
+    assert 0.85 < time.monotonic() - t0 < 3.0
+    assert err.value.seconds == pytest.approx(0.9)
+    assert "COMMAND_ACK for MAV_CMD_NAV_LAND" in err.value.what
+    time.sleep(0.1)
+    tries = [m for m in ap.received if m.get_type() == "COMMAND_LONG"]
+    assert [m.confirmation for m in tries] == [0, 1, 2]
+
+
+def test_silent_vehicle_is_a_link_timeout():
+    link = Link(f"udpin:127.0.0.1:{free_port()}").start()
+    try:
+        with pytest.raises(LinkTimeout, match="heartbeat from system 1"):
+            link.wait_heartbeat(0.3)
+    finally:
+        link.close()
+
+
+def test_mode_names_follow_px4_custom_mode():
+    assert mode_name(OFFBOARD) == "OFFBOARD"
+    assert mode_name(HOLD) == "HOLD"
+    assert mode_name((4 << 16) | (6 << 24)) == "LAND"
+    assert mode_name(99 << 16).startswith("UNKNOWN")
+
+
+def test_pilot_override_stops_the_streamer_and_yields(pair):
+    link, ap = pair({176: mavlink.MAV_RESULT_ACCEPTED})
+    veh = Vehicle(link)
+    veh.wait_until(lambda: veh.tm.mode == "HOLD", 2.0, "hold", check=False)
+    veh.tm.pos_ned_m = (0.0, 0.0, -5.0)
+    veh.streamer.set((0.0, 0.0, -5.0), 0.0)
+    veh.streamer.start()
+    veh._owns_offboard = True  # as after start_offboard()
+    ap.custom_mode = OFFBOARD
+    veh.wait_until(lambda: veh.tm.mode == "OFFBOARD", 2.0, "offboard", check=False)
+    assert veh.override is None
+    ap.custom_mode = HOLD  # a ground station switches to Hold
+    veh.wait_until(lambda: veh.override is not None, 2.0, "override", check=False)
+    assert "left OFFBOARD for HOLD" in veh.override
+    assert not veh.streamer.running
+    n = len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"])
+    time.sleep(0.3)
+    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) \
+        <= n + 1  # at most one in flight when it stopped
+    with pytest.raises(PilotOverride):
+        veh.goto((5.0, 0.0, -5.0))
