@@ -32,6 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport)",
              "perception.eval_teleport:setup"),
     "train": ("train a model: vantage train detector | nav", "perception.cli:setup_train"),
+    "companion": ("the onboard daemon: active perception over MAVLink",
+                  "companion.daemon:setup"),
+    "mission": ("check or fly a mission file (vantage mission check|run FILE)",
+                "mission.cli:setup"),
 }
 
 

@@ -1,0 +1,236 @@
+"""``vantage companion``: the onboard daemon.
+
+::
+
+    vantage companion --connect udpin:0.0.0.0:14540 --video 5600 --models models/ \\
+        [--mission mission/examples/demo.yaml] [--label car] [--policy proposed] [--out DIR]
+
+With ``--mission`` it flies that mission. Without, it watches: it detects on the
+camera frames and, whenever the vehicle is in the air in Hold and the target's
+confidence has stayed below ``p_thres`` for ``--trigger-frames`` frames, it runs
+active perception once (Phases 1-3) and leaves the vehicle holding at the best
+end point (up to ``--max-runs``).
+
+SIGTERM / SIGINT: stop streaming cleanly and leave the vehicle in Hold. Link loss
+(no vehicle heartbeat for ``--link-loss-s``): logged, and the link is reopened
+(for connection kinds that need it) until heartbeats return; the vehicle's own
+failsafe keeps it safe meanwhile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+import time
+from pathlib import Path
+
+from .active import ActiveConfig, ActivePerception
+from .link import CompanionError, Link, load_key
+from .record import RunRecorder
+from .vehicle import Vehicle
+from .video import VideoInput
+
+log = logging.getLogger(__name__)
+
+
+class Session:
+    """Link + vehicle mirror + video, started together, closed together."""
+
+    def __init__(self, connect: str, video_port: int, signing_key: bytes | None = None,
+                 max_speed_m_s: float = 4.0, link_loss_s: float = 3.0):
+        self.link = Link(connect, signing_key=signing_key).start()
+        self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
+        self.video = VideoInput(port=video_port, history=self.vehicle.history).start()
+        self.link_loss_s = link_loss_s
+        self.link_lost = False
+        self._stop = threading.Event()
+        self._watch = threading.Thread(target=self._watchdog, name="companion-watchdog",
+                                       daemon=True)
+        self._watch.start()
+
+    def _watchdog(self) -> None:
+        last_reopen = 0.0
+        while not self._stop.wait(0.5):
+            age = self.link.heartbeat_age_s()
+            if age is None:
+                continue
+            if age > self.link_loss_s:
+                if not self.link_lost:
+                    self.link_lost = True
+                    log.warning("link lost: no vehicle heartbeat for %.1f s", age)
+                # udpin keeps listening on its socket; other kinds are reopened
+                if not self.link.url.startswith("udpin:") and time.monotonic() - last_reopen > 5:
+                    last_reopen = time.monotonic()
+                    self.link.reconnect()
+            elif self.link_lost:
+                self.link_lost = False
+                log.warning("link back")
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.vehicle.stop()
+        finally:
+            self.video.close()
+            self.link.close()
+
+
+def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRecorder | None,
+          stop: threading.Event, trigger_frames: int = 5, max_runs: int = 1) -> list:
+    """The daemon without a mission: trigger active perception on an unsure target."""
+    veh, video = session.vehicle, session.video
+    results = []
+    low = 0
+    after = -1
+    while not stop.is_set() and len(results) < max_runs:
+        try:
+            pf = video.wait_frame(after, 1.0)
+        except CompanionError:
+            continue
+        after = pf.time_us
+        dets = detector.detect(pf.frame.image)
+        conf = max((d.score for d in dets if d.label == cfg.label), default=None)
+        airborne = veh.tm.landed_state == "IN_AIR" and veh.tm.mode == "HOLD"
+        low = low + 1 if (airborne and conf is not None and conf < cfg.p_thres) else 0
+        if low < trigger_frames:
+            continue
+        low = 0
+        log.warning("target %s unsure (%.2f < %.2f): active perception", cfg.label, conf,
+                    cfg.p_thres)
+        ap = ActivePerception(veh, video, detector, policy, cfg,
+                              on_event=recorder.event if recorder else None,
+                              on_frame=(lambda p, d, c: recorder.frame(p, d, c))
+                              if recorder else None)
+        res = ap.run()
+        results.append(res)
+        print(json.dumps(res.summary()), flush=True)
+        if res.outcome in ("override", "crash"):
+            break
+    return results
+
+
+# ------------------------------------------------------------ CLI
+
+
+def add_common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--connect", default="udpin:0.0.0.0:14540",
+                        help="pymavlink connection string (udpin:0.0.0.0:14540, tcp:HOST:PORT, "
+                             "a .tlog)")
+    parser.add_argument("--video", type=int, default=5600, help="UDP port of the camera stream")
+    parser.add_argument("--models", default="models", help="folder with ssd_vgg.pt, nav_*.pt")
+    parser.add_argument("--signing-key", type=Path, default=None,
+                        help="MAVLink 2 signing key file (as vantage sim --signing-key)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run folder (default out/companion/<UTC time>)")
+    parser.add_argument("--speed", type=float, default=4.0, help="offboard speed limit, m/s")
+
+
+def setup(parser: argparse.ArgumentParser):
+    add_common(parser)
+    parser.add_argument("--mission", type=Path, default=None, help="fly this mission YAML")
+    parser.add_argument("--label", default="car", help="class of the object of interest")
+    parser.add_argument("--policy", default="proposed",
+                        choices=["proposed", "classification", "random", "static"])
+    parser.add_argument("--threshold", type=float, default=0.9, help="p_thres")
+    parser.add_argument("--trigger-frames", type=int, default=5)
+    parser.add_argument("--max-runs", type=int, default=1)
+    return run_cli
+
+
+def run_folder(out: Path | None, name: str) -> Path:
+    if out is not None:
+        return out
+    return Path("out") / name / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+
+
+def serve(args, mission=None) -> int:
+    """Shared by ``vantage companion`` and ``vantage mission run``."""
+    from .models import load_detector, load_policy
+
+    detector = load_detector(args.models)
+    policies: dict[str, object] = {}
+
+    def policy_for(name: str):
+        if name not in policies:
+            policies[name] = load_policy(args.models, name)
+        return policies[name]
+
+    if mission is None:
+        policy_for(args.policy)  # fail before flying if the model is missing
+    else:
+        for kind, step in mission.steps:
+            if kind == "perceive":
+                policy_for(step.policy)
+    key = load_key(args.signing_key) if args.signing_key else None
+    folder = run_folder(args.out, "companion" if mission is None else f"mission-{mission.name}")
+    label = getattr(args, "label", "car") if mission is None else next(
+        (s.label for k, s in mission.steps if k == "perceive"), "car")
+    recorder = RunRecorder(folder, label)
+    stop = threading.Event()
+    session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
+    session.vehicle.on_event = recorder.event
+    print(f"vantage companion: {args.connect}, video udp {session.video.port}, run folder "
+          f"{folder}", flush=True)
+
+    def _term(signum, frame):
+        stop.set()
+        raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, _term) for s in (signal.SIGTERM, signal.SIGINT)}
+    sampler_stop = threading.Event()
+
+    def _sample():
+        while not sampler_stop.wait(0.1):
+            recorder.sample(session.vehicle.tm)
+
+    sampler = threading.Thread(target=_sample, daemon=True)
+    rc = 0
+    results = []
+    try:
+        session.vehicle.wait_connected(30.0)
+        sampler.start()
+        if mission is not None:
+            from mission.runner import run_mission
+
+            mres = run_mission(mission, session.vehicle, session.video, detector, policy_for,
+                               on_event=recorder.event,
+                               on_frame=lambda p, d, c: recorder.frame(p, d, c))
+            results = mres.perceive
+            print(json.dumps(mres.summary()), flush=True)
+            rc = 0 if mres.completed else 1
+        else:
+            cfg = ActiveConfig(label=args.label, p_thres=args.threshold)
+            results = watch(session, detector, policy_for(args.policy), cfg, recorder, stop,
+                            args.trigger_frames, args.max_runs)
+    except KeyboardInterrupt:
+        log.warning("stopping: leaving the vehicle in Hold")
+        print("vantage companion: stopping, vehicle left in Hold", flush=True)
+        rc = 0
+    finally:
+        sampler_stop.set()
+        for s, h in old.items():
+            signal.signal(s, h)
+        session.close()
+        if results:
+            files = recorder.finish(results[-1])
+            print(json.dumps({"files": files}), flush=True)
+        else:
+            recorder.close()
+    return rc
+
+
+def run_cli(args) -> int:
+    from vantage.cli import UserError
+
+    mission = None
+    if args.mission is not None:
+        from mission.schema import load_mission
+
+        mission = load_mission(args.mission)
+    try:
+        return serve(args, mission)
+    except CompanionError as err:
+        raise UserError(str(err)) from None

@@ -1,0 +1,51 @@
+"""The shipped models, found in a models folder, with a clear message when one
+is missing (which command makes it)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .link import CompanionError
+
+DETECTOR_FILE = "ssd_vgg.pt"
+NAV_FILES = {"proposed": "nav_proposed.pt", "classification": "nav_classification.pt"}
+MAKE_DETECTOR = "make models  (vantage data detection, then vantage train detector)"
+MAKE_NAV = ("vantage manifold build --checkpoint models/ssd_vgg.pt, then "
+            "vantage train nav --model {model}")
+
+
+class ModelMissing(CompanionError):
+    def __init__(self, path: Path, how: str):
+        self.path = Path(path)
+        self.how = how
+        super().__init__(f"{path} is missing; make it with: {how}")
+
+
+def load_detector(models_dir: str | Path):
+    from perception.detection import create
+
+    path = Path(models_dir) / DETECTOR_FILE
+    if not path.exists():
+        raise ModelMissing(path, MAKE_DETECTOR)
+    return create("ssd-vgg", checkpoint=str(path))
+
+
+def load_policy(models_dir: str | Path, name: str, seed: int = 0):
+    """``proposed`` / ``classification`` from their checkpoints; ``random`` /
+    ``static`` need no file."""
+    from perception.navigation import RandomPolicy, StaticPolicy
+    from perception.viewpoints import LabelNormalizer
+
+    if name == "static":
+        return StaticPolicy()
+    if name == "random":
+        return RandomPolicy(LabelNormalizer(), seed=seed)
+    if name not in NAV_FILES:
+        raise ValueError(f"unknown policy {name!r}; known: static, random, "
+                         f"{', '.join(NAV_FILES)}")
+    path = Path(models_dir) / NAV_FILES[name]
+    if not path.exists():
+        raise ModelMissing(path, MAKE_NAV.format(model=name))
+    from perception.train_nav import load_policy as load
+
+    return load(path)

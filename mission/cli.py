@@ -1,0 +1,32 @@
+"""``vantage mission check FILE`` / ``vantage mission run FILE --connect ... --video ...``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def setup(parser: argparse.ArgumentParser):
+    from companion.daemon import add_common
+
+    parser.add_argument("action", choices=["check", "run"])
+    parser.add_argument("file", help="mission YAML")
+    add_common(parser)
+    return run_cli
+
+
+def run_cli(args) -> int:
+    from .schema import load_mission
+
+    mission = load_mission(args.file)  # every problem, one line each (ConfigError)
+    if args.action == "check":
+        kinds = ", ".join(k for k, _ in mission.steps)
+        print(f"{args.file}: ok: mission {mission.name!r}, {len(mission.steps)} steps ({kinds})")
+        return 0
+    from companion.daemon import serve
+    from companion.link import CompanionError
+    from vantage.cli import UserError
+
+    try:
+        return serve(args, mission)
+    except CompanionError as err:
+        raise UserError(str(err)) from None

@@ -1,0 +1,149 @@
+"""Fly a validated :class:`~mission.schema.Mission` through the companion.
+
+Each step is one small handler in :data:`HANDLERS`; ``perceive`` runs the
+companion's :class:`~companion.active.ActivePerception` with the detector and a
+policy from ``policy_for(name)``. A pilot override or a crash ends the mission
+(the companion stops commanding); any other error puts the vehicle in Hold.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from companion.active import ActiveConfig, ActivePerception, ActiveResult
+from companion.geometry import Geofence
+from companion.link import CompanionError
+from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
+from companion.video import VideoInput
+
+from .schema import Mission
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MissionResult:
+    name: str
+    completed: bool = False
+    steps_done: list[str] = field(default_factory=list)
+    perceive: list[ActiveResult] = field(default_factory=list)
+    error: str = ""
+    landed: bool = False
+    disarmed: bool = False
+
+    def summary(self) -> dict:
+        return {"mission": self.name, "completed": self.completed, "steps": self.steps_done,
+                "error": self.error, "landed": self.landed, "disarmed": self.disarmed,
+                "perceive": [r.summary() for r in self.perceive]}
+
+
+@dataclass
+class MissionContext:
+    vehicle: Vehicle
+    video: VideoInput
+    detector: object
+    policy_for: Callable[[str], object]
+    mission: Mission
+    result: MissionResult
+    on_event: Callable[[str, dict], None] | None = None
+    on_frame: Callable | None = None
+
+
+def _takeoff(ctx: MissionContext, s) -> None:
+    ctx.vehicle.takeoff(s.altitude_m)
+
+
+def _goto(ctx: MissionContext, s) -> None:
+    yaw = None if s.yaw_deg is None else math.radians(s.yaw_deg)
+    ctx.vehicle.fly_to(s.ned_m, tol_m=s.tolerance_m, timeout_s=s.timeout_s, yaw_rad=yaw)
+
+
+def _yaw(ctx: MissionContext, s) -> None:
+    v = ctx.vehicle
+    here = v.streamer.goal_ned_m or v.tm.pos_ned_m
+    v.goto(here, yaw_rad=math.radians(s.deg))
+    target = math.radians(s.deg)
+    v.wait_until(lambda: abs(math.remainder(v.tm.yaw_rad - target, 2 * math.pi)) < 0.05, 15.0,
+                 f"yaw {s.deg} deg")
+
+
+def _gimbal(ctx: MissionContext, s) -> None:
+    ctx.vehicle.set_gimbal_pitch(math.radians(s.pitch_deg))
+
+
+def _hold(ctx: MissionContext, s) -> None:
+    ctx.vehicle.sleep_sim(s.seconds)
+
+
+def _perceive(ctx: MissionContext, s) -> None:
+    g = ctx.mission.geofence
+    cfg = ActiveConfig(label=s.label, p_thres=s.threshold, max_rounds=s.rounds,
+                       budget_m=s.budget_m, budget_s=s.budget_s, settle_s=s.settle_s,
+                       initial_frames=s.initial_frames,
+                       geofence=Geofence(g.radius_m, g.min_alt_m, g.max_alt_m))
+    ap = ActivePerception(ctx.vehicle, ctx.video, ctx.detector, ctx.policy_for(s.policy), cfg,
+                          on_event=ctx.on_event, on_frame=ctx.on_frame)
+    res = ap.run()
+    ctx.result.perceive.append(res)
+    if res.outcome == "override":
+        raise PilotOverride(res.message)
+    if res.outcome == "crash":
+        raise VehicleCrashed(res.message)
+
+
+def _land(ctx: MissionContext, s) -> None:
+    ctx.vehicle.land(s.timeout_s)
+    ctx.result.landed = True
+    ctx.vehicle.wait_disarmed()
+    ctx.result.disarmed = True
+
+
+def _rtl(ctx: MissionContext, s) -> None:
+    v = ctx.vehicle
+    v._owns_offboard = False  # RTL is the autopilot's; not an override
+    v.streamer.stop()
+    v.link.command(20)  # MAV_CMD_NAV_RETURN_TO_LAUNCH
+    v.wait_until(lambda: v.tm.landed_state == "ON_GROUND", s.timeout_s, "return and land")
+    ctx.result.landed = True
+    v.wait_disarmed()
+    ctx.result.disarmed = True
+
+
+HANDLERS: dict[str, Callable[[MissionContext, object], None]] = {
+    "takeoff": _takeoff, "goto": _goto, "yaw": _yaw, "gimbal": _gimbal, "hold": _hold,
+    "perceive": _perceive, "land": _land, "rtl": _rtl,
+}
+
+
+def run_mission(mission: Mission, vehicle: Vehicle, video: VideoInput, detector,
+                policy_for: Callable[[str], object],
+                on_event: Callable[[str, dict], None] | None = None,
+                on_frame: Callable | None = None) -> MissionResult:
+    result = MissionResult(mission.name)
+    vehicle.streamer.max_speed_m_s = mission.speed_m_s
+    ctx = MissionContext(vehicle, video, detector, policy_for, mission, result, on_event,
+                         on_frame)
+
+    def event(kind, **data):
+        log.info("mission %s: %s %s", mission.name, kind, data)
+        if on_event is not None:
+            on_event(kind, data)
+
+    try:
+        for i, (kind, step) in enumerate(mission.steps):
+            event("step", index=i, step=kind, args=step.model_dump())
+            HANDLERS[kind](ctx, step)
+            result.steps_done.append(kind)
+        result.completed = True
+    except (PilotOverride, VehicleCrashed) as err:
+        result.error = f"{type(err).__name__}: {err}"
+        event("mission_stopped", reason=result.error)
+    except CompanionError as err:
+        result.error = f"{type(err).__name__}: {err}"
+        event("mission_failed", reason=result.error)
+        vehicle.stop()  # leave it in Hold
+    event("mission_end", **result.summary())
+    return result

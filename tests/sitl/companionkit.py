@@ -1,0 +1,105 @@
+"""Helpers for companion SITL tests: ``vantage sim --world`` on free ports with the
+companion's link, vehicle and video in-process, and TEST DOUBLES for the detector
+and the policy (never shipped as product)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import yaml
+
+from companion.link import Link
+from companion.vehicle import Vehicle
+from companion.video import VideoInput
+from perception.detection import Detection, Detector
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+CAR_NE = (25.0, 0.0)
+WORLD = {
+    "name": "tiny", "extent_m": 80, "spawn_radius_m": 20,
+    "ground": {"base": "grass", "texture_size": 512, "parking_lot": False},
+    "sun": {"azimuth_deg": [200, 200], "elevation_deg": [45, 45]},
+    "population": {k: 0 for k in ("cars", "persons", "trees", "hedges", "walls", "buildings",
+                                  "distractors")},
+    "objects": [{"kind": "car", "style": "saloon", "pos_ne_m": list(CAR_NE), "yaw_deg": 90.0,
+                 "color": [0.8, 0.1, 0.1]}],
+}
+
+
+class RedCarDetector(Detector):
+    """TEST DOUBLE, not a product detector: box of the red pixels, score = width / 120 px."""
+
+    classes = ("car",)
+
+    def detect_batch(self, images):
+        out = []
+        for im in images:
+            rgb = im.astype(np.int32)
+            mask = (rgb[..., 0] > 90) & (rgb[..., 0] > 2 * rgb[..., 1]) \
+                & (rgb[..., 0] > 2 * rgb[..., 2])
+            if mask.sum() < 8:
+                out.append([])
+                continue
+            ys, xs = np.nonzero(mask)
+            box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+            out.append([Detection("car", min(0.99, (box[2] - box[0]) / 120.0), box)])
+        return out
+
+
+class FixedPolicy:
+    """TEST DOUBLE: always the same proposal."""
+
+    def __init__(self, rotation_rad: float, translation_m: float):
+        self.p = (rotation_rad, translation_m)
+        self.images = 0
+
+    def propose(self, image):
+        self.images += 1
+        return self.p
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+
+class CompanionRig:
+    """``vantage sim --world`` (subprocess) + Link/Vehicle/VideoInput in-process."""
+
+    def __init__(self, tmp_path, speed_factor: float = 2.0, world: dict | None = None,
+                 max_speed_m_s: float = 4.0):
+        path = tmp_path / "tiny.yaml"
+        path.write_text(yaml.safe_dump(world or WORLD))
+        self.api_target, self.gcs_port = free_udp_port(), free_udp_port()
+        self.video = VideoInput(port=0, host="127.0.0.1")
+        cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
+               "--api-port", "0", "--gcs-port", str(self.gcs_port), "--api-target",
+               str(self.api_target), "--gcs-target", "0", "--world", str(path),
+               "--video-port", str(self.video.port)]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, start_new_session=True, text=True)
+        self.link = Link(f"udpin:127.0.0.1:{self.api_target}").start()
+        self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
+        self.video.history = self.vehicle.history
+        self.video.start()
+
+    def close(self) -> str:
+        self.video.close()
+        self.link.close()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        return self.proc.stdout.read()[-2000:] if self.proc.stdout else ""
