@@ -223,7 +223,7 @@ def serve(args, mission=None) -> int:
 
 
 def run_cli(args) -> int:
-    from vantage.cli import UserError
+    from vantage.errors import UserError
 
     mission = None
     if args.mission is not None:

@@ -24,7 +24,7 @@ def run_cli(args) -> int:
         return 0
     from companion.daemon import serve
     from companion.link import CompanionError
-    from vantage.cli import UserError
+    from vantage.errors import UserError
 
     try:
         return serve(args, mission)

@@ -18,10 +18,13 @@ import importlib
 import logging
 import sys
 
+from vantage.errors import UserError  # re-exported: vantage.cli.UserError
+
 # name -> (help, "module:setup_function")
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
-    "demo": ("fly the main user journey end to end and report it", "vantage.demo:setup"),
+    "demo": ("fly the main user journey end to end and report it",
+             "vantage.demo_active:setup"),
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
     "sim": ("run the simulated vehicle as a PX4-compatible MAVLink autopilot",
             "flightsim.sitl:setup"),
@@ -39,8 +42,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
-    """An error the user can fix; the CLI prints it as one line, exit 2."""
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,10 +1,9 @@
-"""The demo journey and ``vantage fly``.
+"""``vantage fly``: the F450 in-process, no MAVLink.
 
-Until the active-perception companion exists, ``vantage demo`` flies the most
-complete real journey available: the F450 takes off from the ground, flies a
-square of position setpoints, comes back, descends and lands, disarms on
-touchdown; it prints a telemetry summary and saves a plot of the track and a
-CSV of the telemetry.
+The vehicle takes off from the ground, flies a square of position setpoints,
+comes back, descends and lands, disarms on touchdown; it prints a telemetry
+summary and saves a plot of the track and a CSV of the telemetry.
+(``vantage demo``, the active-perception journey, is :mod:`vantage.demo_active`.)
 """
 
 from __future__ import annotations
@@ -222,9 +221,3 @@ def _runner(banner: str):
 def setup_fly(parser: argparse.ArgumentParser):
     _add_fly_args(parser)
     return _runner("Flying a take-off, a square of position setpoints and a landing ...")
-
-
-def setup(parser: argparse.ArgumentParser):
-    _add_fly_args(parser)
-    return _runner("Vantage demo: the F450 SITL takes off, flies a square and lands "
-                   "(JSBSim motor dynamics + PX4-style cascade).")

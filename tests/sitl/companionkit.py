@@ -72,21 +72,39 @@ def free_udp_port() -> int:
 
 
 
+def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None):
+    """``vantage sim --world`` (a tiny world file) on free ports, own process group:
+    returns ``(proc, api_target, gcs_port)``; stop it with :func:`stop_proc`."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(world or WORLD))
+    api_target, gcs_port = free_udp_port(), free_udp_port()
+    cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
+           "--api-port", "0", "--gcs-port", str(gcs_port), "--api-target", str(api_target),
+           "--gcs-target", "0", "--world", str(path), "--video-port", str(video_port)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True, text=True)
+    return proc, api_target, gcs_port
+
+
+def stop_proc(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    return proc.stdout.read()[-2000:] if proc.stdout else ""
+
+
 class CompanionRig:
     """``vantage sim --world`` (subprocess) + Link/Vehicle/VideoInput in-process."""
 
     def __init__(self, tmp_path, speed_factor: float = 2.0, world: dict | None = None,
                  max_speed_m_s: float = 4.0):
-        path = tmp_path / "tiny.yaml"
-        path.write_text(yaml.safe_dump(world or WORLD))
-        self.api_target, self.gcs_port = free_udp_port(), free_udp_port()
         self.video = VideoInput(port=0, host="127.0.0.1")
-        cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
-               "--api-port", "0", "--gcs-port", str(self.gcs_port), "--api-target",
-               str(self.api_target), "--gcs-target", "0", "--world", str(path),
-               "--video-port", str(self.video.port)]
-        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, start_new_session=True, text=True)
+        self.proc, self.api_target, self.gcs_port = start_sim(tmp_path, self.video.port,
+                                                              speed_factor, world)
         self.link = Link(f"udpin:127.0.0.1:{self.api_target}").start()
         self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
         self.video.history = self.vehicle.history
@@ -95,11 +113,4 @@ class CompanionRig:
     def close(self) -> str:
         self.video.close()
         self.link.close()
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
-        return self.proc.stdout.read()[-2000:] if self.proc.stdout else ""
+        return stop_proc(self.proc)

@@ -1,0 +1,120 @@
+"""``vantage companion`` and ``vantage demo`` as processes against ``vantage sim``.
+
+The detector is a real ssd-vgg, tiny and untrained (its scores mean nothing);
+these tests are about the processes: flags, SIGTERM leaving the vehicle in Hold,
+the demo's orchestration and its outputs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+import yaml
+from companionkit import REPO, WORLD, free_udp_port, start_sim, stop_proc
+from pymavlink import mavutil
+
+from perception.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
+
+HOLD = (4 << 16) | (3 << 24)
+OFFBOARD = 6 << 16
+
+
+@pytest.fixture
+def tiny_models(tmp_path):
+    torch.manual_seed(0)
+    cfg = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
+    d = tmp_path / "models"
+    save_checkpoint(d / "ssd_vgg.pt", build_model(cfg), cfg, {})
+    return d
+
+
+def gcs_heartbeat(conn, wall_s: float = 20.0, cond=lambda m: True):
+    end = time.monotonic() + wall_s
+    last = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() - last > 0.5:
+            last = time.monotonic()
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                                    mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+        if m is not None and m.get_srcComponent() == 1 and cond(m):
+            return m
+    return None
+
+
+@pytest.mark.sitl
+def test_sigterm_stops_streaming_and_leaves_the_vehicle_in_hold(tmp_path, tiny_models):
+    mission = tmp_path / "m.yaml"
+    mission.write_text(yaml.safe_dump({"name": "long", "steps": [
+        {"takeoff": {"altitude_m": 5}}, {"goto": {"ned_m": [2, 0, -5]}},
+        {"hold": {"seconds": 300}}, {"land": {}}]}))
+    video = free_udp_port()
+    sim, api, gcs_port = start_sim(tmp_path, video, speed_factor=2.0, world=WORLD)
+    comp = subprocess.Popen(
+        [sys.executable, "-m", "vantage.cli", "companion", "--connect", f"udpin:127.0.0.1:{api}",
+         "--video", str(video), "--models", str(tiny_models), "--mission", str(mission),
+         "--out", str(tmp_path / "run")], cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255,
+                                     source_component=190, dialect="common")
+    try:
+        hb = gcs_heartbeat(gcs, 90.0, lambda m: m.custom_mode == OFFBOARD)
+        assert hb is not None, "the companion never took the vehicle to OFFBOARD"
+        time.sleep(1.0)  # in the 300 s hold step now
+        os.killpg(comp.pid, signal.SIGTERM)
+        out, _ = comp.communicate(timeout=30)
+        assert comp.returncode == 0, out
+        assert "stopping, vehicle left in Hold" in out
+        hb = gcs_heartbeat(gcs, 10.0, lambda m: m.custom_mode == HOLD)
+        assert hb is not None, "the vehicle is not in Hold"
+        assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # still flying, holding
+        # and it stays in Hold with no setpoints arriving: every later heartbeat says so
+        later = []
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            m = gcs_heartbeat(gcs, 2.0)
+            if m is not None:
+                later.append(m.custom_mode)
+        assert len(later) >= 3 and set(later) == {HOLD}, [hex(x) for x in later]
+    finally:
+        gcs.close()
+        if comp.poll() is None:
+            os.killpg(comp.pid, signal.SIGKILL)
+            comp.wait(5)
+        print(stop_proc(sim))
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_demo_runs_sim_and_companion_processes_and_writes_outputs(tmp_path, tiny_models):
+    world = tmp_path / "w.yaml"
+    world.write_text(yaml.safe_dump(WORLD))
+    out = tmp_path / "demo"
+    r = subprocess.run(
+        [sys.executable, "-m", "vantage.cli", "demo", "--models", str(tiny_models), "--world",
+         str(world), "--mission", os.path.join(REPO, "mission", "examples",
+                                                "perceive_car.yaml"),
+         "--out", str(out), "--timeout", "240"],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    print(r.stdout[-3000:], r.stderr[-2000:])
+    assert r.returncode == 0
+    # no navigation network in the models folder: the random baseline, said so
+    assert "nav_proposed.pt is missing: flying the random-proposal baseline" in r.stdout
+    assert "vantage train nav" in r.stdout
+    for key in ("completed", "landed", "confidence", "plot", "video"):
+        assert key in r.stdout
+    for name in ("track.png", "camera.mp4", "events.jsonl", "trajectory.csv", "result.json"):
+        assert (out / "run" / name).stat().st_size > 0, name
+
+
+def test_demo_without_a_detector_says_which_command_makes_it(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "vantage.cli", "demo", "--models", str(tmp_path)],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "ssd_vgg.pt is missing" in r.stderr and "make models" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -1,0 +1,177 @@
+"""``vantage demo``: the main journey, end to end, as three processes would run.
+
+1. ``vantage sim --world eval`` (the vehicle, its world and camera) on free ports;
+2. ``vantage companion --mission mission/examples/demo.yaml`` (the onboard
+   computer, with the shipped detector and navigation network);
+3. this process waits, then prints the companion's result (initial → final
+   confidence, path, time) and the paths of the plot, the video and the views.
+
+Without ``models/ssd_vgg.pt`` nothing can be perceived: the demo says which
+command makes it and exits 2. Without ``models/nav_proposed.pt`` it flies the
+random-proposal baseline instead and says so (and which command makes the network).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
+from vantage.errors import UserError
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> None:
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, sig)
+        proc.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+    except ProcessLookupError:
+        pass
+
+
+def _json_lines(text: str) -> list[dict]:
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+    return out
+
+
+def run_demo(models: str | Path = "models", mission: str | Path | None = None,
+             world: str = "eval", world_seed: int = 0, speed_factor: float = 2.0,
+             out: str | Path = "out/demo", policy: str | None = None,
+             timeout_s: float = 900.0) -> dict:
+    models, out = Path(models), Path(out)
+    mission = Path(mission) if mission else REPO / "mission" / "examples" / "demo.yaml"
+    if not (models / DETECTOR_FILE).exists():
+        raise UserError(f"{models / DETECTOR_FILE} is missing, and the demo needs a trained "
+                        f"detector; make it with: {MAKE_DETECTOR}")
+    notes = []
+    if policy is None:
+        policy = "proposed"
+        if not (models / NAV_FILES["proposed"]).exists():
+            policy = "random"
+            notes.append(f"{models / NAV_FILES['proposed']} is missing: flying the random-"
+                         f"proposal baseline instead (make the network with: "
+                         f"{MAKE_NAV.format(model='proposed')})")
+    out.mkdir(parents=True, exist_ok=True)
+    from mission.schema import load_mission, validate_mission
+
+    m = load_mission(mission)
+    if any(s.policy != policy for k, s in m.steps if k == "perceive"):
+        import yaml
+
+        data = yaml.safe_load(Path(mission).read_text())
+        for step in data["steps"]:
+            if "perceive" in step:
+                step["perceive"]["policy"] = policy
+        validate_mission(data, str(mission))
+        mission = out / f"{m.name}.{policy}.yaml"
+        mission.write_text(yaml.safe_dump(data, sort_keys=False))
+    for n in notes:
+        print(f"vantage demo: {n}", flush=True)
+    api, video = _free_udp_port(), _free_udp_port()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    sim_log = open(out / "sim.log", "w")
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--world-seed",
+         str(world_seed), "--speed-factor", str(speed_factor), "--api-port", "0",
+         "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
+         "--video-port", str(video), "--headless"],
+        cwd=REPO, stdout=sim_log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    comp = None
+    t0 = time.monotonic()
+    try:
+        print(f"vantage demo: vantage sim (world {world}, seed {world_seed}, speed factor "
+              f"{speed_factor}) pid {sim.pid}; companion flies {mission} with policy {policy}",
+              flush=True)
+        comp = subprocess.Popen(
+            [sys.executable, "-m", "vantage.cli", "companion", "--connect",
+             f"udpin:127.0.0.1:{api}", "--video", str(video), "--models", str(models),
+             "--mission", str(mission), "--out", str(out / "run")],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True, env=env)
+        try:
+            text, _ = comp.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            _stop(comp)
+            text = comp.stdout.read() if comp.stdout else ""
+            raise UserError(f"the companion did not finish within {timeout_s:.0f} s; see "
+                            f"{out / 'companion.log'}") from None
+        finally:
+            (out / "companion.log").write_text(text if isinstance(text, str) else "")
+    finally:
+        if comp is not None:
+            _stop(comp)
+        _stop(sim)
+        sim_log.close()
+    lines = _json_lines(text)
+    mission_res = next((d for d in lines if "mission" in d), None)
+    files = next((d["files"] for d in lines if "files" in d), {})
+    if mission_res is None:
+        tail = "\n".join(text.splitlines()[-5:])
+        raise UserError(f"the companion exited {comp.returncode} without a result:\n{tail}")
+    summary = {"mission": mission_res["mission"], "completed": mission_res["completed"],
+               "error": mission_res["error"], "landed": mission_res["landed"],
+               "disarmed": mission_res["disarmed"], "policy": policy,
+               "wall_s": round(time.monotonic() - t0, 1)}
+    for k, p in enumerate(mission_res["perceive"]):
+        pre = "" if k == 0 else f"perceive{k + 1}_"
+        summary.update({f"{pre}outcome": p["outcome"],
+                        f"{pre}confidence": f"{p['initial_confidence']:.3f} -> "
+                                            f"{p['final_confidence']:.3f}",
+                        f"{pre}best_view": p["best_view"], f"{pre}proposals": p["proposals"],
+                        f"{pre}path_m": p["distance_m"], f"{pre}sim_time_s": p["sim_time_s"]})
+    summary.update(files)
+    summary["logs"] = f"{out / 'sim.log'}, {out / 'companion.log'}"
+    return summary
+
+
+def setup(parser: argparse.ArgumentParser):
+    parser.add_argument("--models", default="models")
+    parser.add_argument("--mission", default=None, help="default mission/examples/demo.yaml")
+    parser.add_argument("--world", default="eval")
+    parser.add_argument("--world-seed", type=int, default=0)
+    parser.add_argument("--speed-factor", type=float, default=2.0)
+    parser.add_argument("--policy", default=None,
+                        choices=["proposed", "classification", "random", "static"],
+                        help="default: proposed (random if models/nav_proposed.pt is missing)")
+    parser.add_argument("--out", default="out/demo")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
+
+    def run(args) -> int:
+        print("Vantage demo: vantage sim + vantage companion as processes, one active-"
+              "perception mission over MAVLink ...", flush=True)
+        s = run_demo(args.models, args.mission, args.world, args.world_seed, args.speed_factor,
+                     args.out, args.policy, args.timeout)
+        width = max(len(k) for k in s)
+        for key, value in s.items():
+            print(f"  {key:<{width}}  {value}")
+        return 0 if s["completed"] and s["landed"] else 1
+
+    return run
