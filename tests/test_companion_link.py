@@ -4,6 +4,7 @@ the retries; heartbeats as an onboard controller; pilot override detection."""
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -156,3 +157,42 @@ def test_pilot_override_stops_the_streamer_and_yields(pair):
         <= n + 1  # at most one in flight when it stopped
     with pytest.raises(PilotOverride):
         veh.goto((5.0, 0.0, -5.0))
+
+
+def test_streamer_sends_at_least_20_hz_while_running(pair):
+    link, ap = pair({})
+    veh = Vehicle(link)
+    veh.streamer.set((1.0, 2.0, -5.0), 0.5)
+    t0 = time.monotonic()
+    veh.streamer.start()
+    time.sleep(1.0)
+    veh.streamer.stop()
+    dt = time.monotonic() - t0
+    time.sleep(0.1)
+    sps = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sps) / dt >= 20.0, len(sps)
+    m = sps[-1]
+    assert (m.x, m.y, m.z) == pytest.approx((1.0, 2.0, -5.0)) and m.yaw == pytest.approx(0.5)
+    assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and m.type_mask == 0b100111111000
+    n = len(sps)
+    time.sleep(0.3)
+    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) == n
+
+
+def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
+    link, ap = pair({})
+    veh = Vehicle(link, max_speed_m_s=2.0)
+    s = veh.streamer
+    veh.tm.pos_ned_m = (0.0, 0.0, -5.0)
+    s.set((0.0, 0.0, -5.0))
+    s.send_once()
+    s.set((10.0, 0.0, -5.0), look_at_ned_m=(10.0, 10.0, 0.0))
+    for k in range(1, 6):  # 0.25 s of sim time per send, whatever the wall time
+        veh.tm.time_us = k * 250_000
+        s.send_once()
+    assert s.carrot_ned_m == pytest.approx((2.5, 0.0, -5.0))  # 5 sends x 0.25 s x 2 m/s
+    time.sleep(0.1)
+    last = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][-1]
+    assert last.yaw == pytest.approx(math.atan2(10.0, 10.0))  # facing the look-at point
+    with pytest.raises(ValueError, match="finite"):
+        s.set((math.nan, 0.0, -5.0))

@@ -71,3 +71,37 @@ def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
         if gcs is not None:
             gcs.close()
         print(rig.close())
+
+
+@pytest.mark.sitl
+def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
+    import threading
+
+    from companionkit import start_sim, stop_proc
+
+    from companion.daemon import Session, watch
+    from companion.video import VideoInput
+
+    port = VideoInput(port=0, host="127.0.0.1")  # reserve a free port for the stream
+    video_port = port.port
+    port.close()
+    proc, api, _ = start_sim(tmp_path, video_port)
+    session = None
+    try:
+        session = Session(f"udpin:127.0.0.1:{api}", video_port)
+        veh = session.vehicle
+        veh.wait_connected(30.0)
+        veh.takeoff(8.0)  # PX4 holds after take-off
+        veh.wait_until(lambda: veh.tm.mode == "HOLD" and veh.tm.landed_state == "IN_AIR",
+                       10.0, "hold in the air")
+        cfg = ActiveConfig(label="car", settle_s=0.3, n_intermediate=1)
+        results = watch(session, RedCarDetector(), FixedPolicy(0.0, -6.0), cfg, None,
+                        threading.Event(), trigger_frames=3, max_runs=1)
+        (res,) = results
+        assert [v.name for v in res.views] == ["initial", "a1", "end"]
+        assert res.final_confidence > res.initial_confidence
+        assert veh.tm.mode == "OFFBOARD"  # holding at the best end point, still streaming
+    finally:
+        if session is not None:
+            session.close()
+        print(stop_proc(proc))
