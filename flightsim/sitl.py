@@ -190,6 +190,8 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--video-port", type=int, default=5600,
                         help="UDP port the camera frames are sent to on --video-host")
     parser.add_argument("--video-host", default="127.0.0.1", help="host the frames go to")
+    parser.add_argument("--render-worker", action="store_true",
+                        help="render the camera in a second process (the loop keeps stepping)")
     return run_cli
 
 
@@ -208,7 +210,8 @@ def run_cli(args: argparse.Namespace) -> int:
         try:
             attached = attach_world(sitl, args.world, seed=args.world_seed,
                                     camera_pitch_deg=args.camera_pitch,
-                                    video_dests=[(args.video_host, args.video_port)])
+                                    video_dests=[(args.video_host, args.video_port)],
+                                    render_worker=args.render_worker)
         except BaseException:
             sitl.close()
             raise

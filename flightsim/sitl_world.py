@@ -23,40 +23,20 @@ from .video import CameraStreamer
 from .world import World
 
 
-def _chars(text: str, n: int) -> list[int]:
-    data = text.encode()[:n]
-    return list(data) + [0] * (n - len(data))
-
-
 class MavlinkCameraInfo:
-    """A :class:`~flightsim.commander.CameraInfoProvider` over a :class:`CameraInfo`:
-    the keyword arguments of pymavlink's ``camera_information_encode`` and
-    ``video_stream_information_encode`` (mm, deg, Hz as MAVLink has them)."""
+    """A :class:`~flightsim.commander.CameraInfoProvider` over a :class:`CameraInfo`
+    (whose ``*_fields`` methods hold the MAVLink units), stamped with the sim clock."""
 
-    CAP_HAS_VIDEO_STREAM = 256  # CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM
-
-    def __init__(self, info: CameraInfo):
+    def __init__(self, info: CameraInfo, clock_us=None):
         self.info = info
+        self.clock_us = clock_us  # () -> sim time in µs
 
     def camera_information(self) -> dict:
-        i = self.info
-        return dict(time_boot_ms=0, vendor_name=_chars(i.vendor_name, 32),
-                    model_name=_chars(i.model_name, 32), firmware_version=1,
-                    focal_length=float(i.focal_length_mm),
-                    sensor_size_h=float(i.sensor_size_h_mm),
-                    sensor_size_v=float(i.sensor_size_v_mm),
-                    resolution_h=int(i.resolution_h), resolution_v=int(i.resolution_v),
-                    lens_id=0, flags=self.CAP_HAS_VIDEO_STREAM, cam_definition_version=0,
-                    cam_definition_uri=b"")
+        now_ms = 0 if self.clock_us is None else int(self.clock_us() // 1000)
+        return self.info.camera_information_fields(now_ms)
 
     def video_stream_information(self) -> dict:
-        i = self.info
-        # VIDEO_STREAM_TYPE_RTPUDP (1) is the nearest MAVLink type for a UDP stream;
-        # the encoding is named in the stream name.
-        return dict(stream_id=1, count=1, type=1, flags=1, framerate=float(i.framerate_hz),
-                    resolution_h=int(i.resolution_h), resolution_v=int(i.resolution_v),
-                    bitrate=0, rotation=0, hfov=int(round(i.hfov_deg)),
-                    name=f"vantage-{i.encoding}".encode()[:32], uri=i.stream_uri.encode()[:160])
+        return self.info.video_stream_information_fields()
 
 
 @dataclass
@@ -72,7 +52,8 @@ class AttachedWorld:
 
 def attach_world(sitl, name_or_path: str | Path, seed: int = 0,
                  camera_pitch_deg: float | None = None,
-                 video_dests: list[tuple[str, int]] | None = None) -> AttachedWorld:
+                 video_dests: list[tuple[str, int]] | None = None,
+                 render_worker: bool = False) -> AttachedWorld:
     """Load the world and attach its camera streamer, collision checker and
     camera information to ``sitl`` (a :class:`~flightsim.sitl.Sitl`)."""
     camera = CameraConfig()
@@ -83,12 +64,13 @@ def attach_world(sitl, name_or_path: str | Path, seed: int = 0,
     world = World.load(name_or_path, seed=seed, camera=camera)
     try:
         dests = list(video_dests or [("127.0.0.1", DEFAULT_VIDEO_PORT)])
-        streamer = CameraStreamer(world, dests=dests)
+        streamer = CameraStreamer(world, dests=dests, worker=render_worker)
         collisions = CollisionChecker(world)
     except BaseException:
         world.close()
         raise
     sitl.add_observer(streamer)
     sitl.add_observer(collisions)
-    sitl.commander.camera_info = MavlinkCameraInfo(streamer.camera_info)
+    sitl.commander.camera_info = MavlinkCameraInfo(streamer.camera_info,
+                                                   lambda: sitl.sim.time_us)
     return AttachedWorld(world, streamer, collisions)

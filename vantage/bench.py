@@ -14,6 +14,8 @@ import json
 BENCHES: dict[str, tuple[str, str]] = {
     "sim": ("FDM + controller real-time factor vs bare JSBSim", "flightsim.bench:bench_sim"),
     "detector": ("shipped detector: fps, latency, mAP, ECE", "perception.bench:bench_detector"),
+    "camera": ("world render fps, SITL + 30 Hz camera real-time factor, frame latency",
+               "flightsim.bench_camera:bench_camera"),
 }
 
 

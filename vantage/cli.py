@@ -39,6 +39,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "companion.daemon:setup"),
     "mission": ("check or fly a mission file (vantage mission check|run FILE)",
                 "mission.cli:setup"),
+    "world": ("inspect worlds: contact sheet, layout info, demo stream",
+              "flightsim.world_cli:setup"),
+    "view": ("watch the camera stream in a browser (MJPEG over HTTP) or save frames",
+             "flightsim.viewer:setup"),
 }
 
 
