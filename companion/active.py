@@ -146,6 +146,16 @@ class ActivePerception:
         log.info("%s %s", kind, data)
         if self.on_event is not None:
             self.on_event(kind, data)
+        text = None
+        if kind == "proposal":
+            text = f"AP: propose rot {data['rotation_rad']:+.2f} trans {data['translation_m']:+.1f}"
+        elif kind == "result":
+            text = f"AP: {data['outcome']} {data['initial_confidence']:.2f}->" \
+                   f"{data['final_confidence']:.2f}"
+        elif kind == "clipped":
+            text = f"AP: {data['waypoint']} clipped to geofence"
+        if text is not None:
+            self.vehicle.say(text)
 
     def _odometer(self) -> None:
         p = self.vehicle.tm.pos_ned_m

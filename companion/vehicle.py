@@ -347,8 +347,8 @@ class Vehicle:
             if start_us is not None and now_us - start_us > sim_timeout_s * 1e6:
                 raise LinkTimeout(f"{what} (sim time)", sim_timeout_s)
             if time.monotonic() > wall_end:
-                raise LinkTimeout(f"{what} (wall-clock guard)", wall_end - time.monotonic()
-                                  + sim_timeout_s * self.wall_factor + 5.0)
+                raise LinkTimeout(f"{what} (wall-clock guard)",
+                                  sim_timeout_s * self.wall_factor + 5.0)
             with self.link._cond:
                 self.link._cond.wait(0.05)
 
@@ -361,6 +361,10 @@ class Vehicle:
         self.wait_until(lambda: self.tm.pos_ned_m is not None, 5.0, "LOCAL_POSITION_NED")
 
     # ------------------------------------------------------------ actions
+
+    def say(self, text: str, severity: int = 6) -> None:
+        """STATUSTEXT from the companion (for the ground station; 50 chars)."""
+        self.link.send("statustext", severity, text.encode()[:50])
 
     def set_mode(self, name: str) -> None:
         main, sub = MODE_MAIN_SUB[name]

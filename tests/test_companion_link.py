@@ -38,6 +38,7 @@ class FakeAutopilot:
         self.results = results
         self.received: list = []
         self.custom_mode = HOLD
+        self.silent = False  # stop sending heartbeats (a lost link)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -46,7 +47,7 @@ class FakeAutopilot:
         last_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if now - last_hb > 0.1:
+            if now - last_hb > 0.1 and not self.silent:
                 last_hb = now
                 self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
                                              mavlink.MAV_AUTOPILOT_PX4,
@@ -196,3 +197,35 @@ def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
     assert last.yaw == pytest.approx(math.atan2(10.0, 10.0))  # facing the look-at point
     with pytest.raises(ValueError, match="finite"):
         s.set((math.nan, 0.0, -5.0))
+
+
+def test_link_loss_is_noticed_and_recovered():
+    from companion.daemon import Session
+
+    port = free_port()
+    session = Session(f"udpin:127.0.0.1:{port}", video_port=0, link_loss_s=0.5)
+    ap = FakeAutopilot(port, {})
+    try:
+        session.link.wait_heartbeat(5.0)
+        assert not session.link_lost
+        ap.silent = True
+        end = time.monotonic() + 5.0
+        while not session.link_lost and time.monotonic() < end:
+            time.sleep(0.1)
+        assert session.link_lost
+        ap.silent = False
+        end = time.monotonic() + 5.0
+        while session.link_lost and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not session.link_lost
+    finally:
+        session.close()
+        ap.close()
+
+
+def test_say_sends_statustext(pair):
+    link, ap = pair({})
+    Vehicle(link).say("AP: improved 0.42->0.58 and more text that is too long to fit", 5)
+    time.sleep(0.3)
+    (st,) = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert st.severity == 5 and st.text == "AP: improved 0.42->0.58 and more text that is too "
