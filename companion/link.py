@@ -234,12 +234,15 @@ class Link:
                 raise LinkTimeout(what, timeout_s)
 
     def command(self, command: int, *params: float, timeout_s: float = 1.0,
-                retries: int = 3) -> None:
+                retries: int = 5, done: Callable[[], bool] | None = None) -> None:
         """COMMAND_LONG ``command`` with up to 7 params; returns when ACCEPTED.
 
         Resent (``confirmation`` counting up) when no COMMAND_ACK comes within
         ``timeout_s``; raises :class:`CommandDenied` on any other result and
-        :class:`LinkTimeout` after ``retries`` unanswered tries.
+        :class:`LinkTimeout` after ``retries`` unanswered tries. ``done()``: the
+        command's effect is visible in telemetry — on a lossy link the first try
+        may have worked and only its ACK was lost, so a retry refused because
+        it is already done (take-off while climbing) counts as accepted.
         """
         if len(params) > 7:
             raise ValueError(f"a COMMAND_LONG has 7 params, got {len(params)}")
@@ -259,12 +262,18 @@ class Link:
                             self._acks.pop(command, None)
                         elif result == mavlink.MAV_RESULT_ACCEPTED:
                             return
+                        elif attempt > 0 and done is not None and done():
+                            log.info("%s refused on retry but already done: accepted",
+                                     command_name(command))
+                            return
                         else:
                             raise CommandDenied(command, result)
                     left = deadline - time.monotonic()
                     if left <= 0:
                         break
                     self._cond.wait(left)
+            if done is not None and done():
+                return  # the ACK was lost, the effect is there
             log.info("no COMMAND_ACK for %s (try %d of %d)", command_name(command), attempt + 1,
                      retries)
         raise LinkTimeout(f"COMMAND_ACK for {command_name(command)} after {retries} tries",

@@ -371,14 +371,15 @@ class Vehicle:
         self._expected_modes.add(name)
         try:
             self.link.command(mavlink.MAV_CMD_DO_SET_MODE,
-                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                              done=lambda: self.tm.mode == name)
             self.wait_until(lambda: self.tm.mode == name, 3.0, f"mode {name}", check=False)
         finally:
             self._expected_modes.discard(name)
 
     def arm(self) -> None:
         self.check()
-        self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, done=lambda: self.tm.armed)
         self.wait_until(lambda: self.tm.armed, 3.0, "armed")
 
     def takeoff(self, altitude_m: float, timeout_s: float = 30.0) -> None:
@@ -389,7 +390,9 @@ class Vehicle:
         if not self.tm.armed:
             self.arm()
         self.link.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
-                          self.tm.home_alt_amsl_m + altitude_m)
+                          self.tm.home_alt_amsl_m + altitude_m,
+                          done=lambda: self.tm.mode == "TAKEOFF"
+                          or self.tm.landed_state in ("TAKEOFF", "IN_AIR"))
         self.wait_until(lambda: self.tm.pos_ned_m is not None
                         and -self.tm.pos_ned_m[2] >= altitude_m - 0.5, timeout_s,
                         f"take-off to {altitude_m} m")
@@ -454,7 +457,7 @@ class Vehicle:
         self.check()
         self._expected_modes.add("LAND")
         self.link.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
-                          math.nan)
+                          math.nan, done=lambda: self.tm.mode == "LAND")
         self._owns_offboard = False
         self.streamer.stop()
         self._expected_modes.discard("LAND")

@@ -39,6 +39,7 @@ class FakeAutopilot:
         self.received: list = []
         self.custom_mode = HOLD
         self.silent = False  # stop sending heartbeats (a lost link)
+        self.lose_first_ack = False  # the first try's ACK is lost on the way back
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -57,6 +58,8 @@ class FakeAutopilot:
             if m is None:
                 continue
             self.received.append(m)
+            if m.get_type() == "COMMAND_LONG" and self.lose_first_ack and m.confirmation == 0:
+                continue
             if m.get_type() == "COMMAND_LONG" and m.command in self.results:
                 self.conn.mav.command_ack_send(m.command, self.results[m.command], 0, 0,
                                                m.get_srcSystem(), m.get_srcComponent())
@@ -229,3 +232,12 @@ def test_say_sends_statustext(pair):
     time.sleep(0.3)
     (st,) = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert st.severity == 5 and st.text == "AP: improved 0.42->0.58 and more text that is too "
+
+
+def test_retry_refused_because_already_done_counts_as_accepted(pair):
+    # the take-off worked but its ACK was lost; the retry is refused ("already flying")
+    link, ap = pair({22: mavlink.MAV_RESULT_DENIED})
+    ap.lose_first_ack = True
+    link.command(22, timeout_s=0.3, done=lambda: True)
+    with pytest.raises(CommandDenied):
+        link.command(22, timeout_s=0.3, done=lambda: False)

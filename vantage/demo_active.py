@@ -143,8 +143,8 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
     for k, p in enumerate(mission_res["perceive"]):
         pre = "" if k == 0 else f"perceive{k + 1}_"
         summary.update({f"{pre}outcome": p["outcome"],
-                        f"{pre}confidence": f"{p['initial_confidence']:.3f} -> "
-                                            f"{p['final_confidence']:.3f}",
+                        f"{pre}confidence": f"{p['initial_confidence']:.4f} -> "
+                                            f"{p['final_confidence']:.4f}",
                         f"{pre}best_view": p["best_view"], f"{pre}proposals": p["proposals"],
                         f"{pre}path_m": p["distance_m"], f"{pre}sim_time_s": p["sim_time_s"]})
     summary.update(files)
