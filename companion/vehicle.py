@@ -19,7 +19,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .link import CompanionError, Link, LinkTimeout, mavlink
+from .link import CommandDenied, CompanionError, Link, LinkTimeout, mavlink
 
 log = logging.getLogger(__name__)
 
@@ -412,7 +412,17 @@ class Vehicle:
         self.sleep_sim(1.2)
         self._owns_offboard = True
         try:
-            self.set_mode("OFFBOARD")
+            for attempt in range(3):
+                try:
+                    self.set_mode("OFFBOARD")
+                    break
+                except CommandDenied:
+                    # PX4 refuses until it has seen 1 s of setpoints without a gap
+                    # (lost packets, a stalled thread): stream on and ask again
+                    if attempt == 2:
+                        raise
+                    log.warning("OFFBOARD refused; streaming 1 s more and asking again")
+                    self.sleep_sim(1.0)
         except CompanionError:
             self._owns_offboard = False
             self.streamer.stop()

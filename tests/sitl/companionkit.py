@@ -72,12 +72,14 @@ def free_udp_port() -> int:
 
 
 
-def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None):
+def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None,
+              api_target: int | None = None):
     """``vantage sim --world`` (a tiny world file) on free ports, own process group:
     returns ``(proc, api_target, gcs_port)``; stop it with :func:`stop_proc`."""
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(world or WORLD))
-    api_target, gcs_port = free_udp_port(), free_udp_port()
+    api_target = api_target or free_udp_port()
+    gcs_port = free_udp_port()
     cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
            "--api-port", "0", "--gcs-port", str(gcs_port), "--api-target", str(api_target),
            "--gcs-target", "0", "--world", str(path), "--video-port", str(video_port)]
@@ -114,3 +116,72 @@ class CompanionRig:
         self.video.close()
         self.link.close()
         return stop_proc(self.proc)
+
+
+class LossyProxy:
+    """A UDP relay between the sim's API link and the companion that drops a share
+    of the datagrams and delays the rest (both directions), seeded; ``paused``
+    drops everything (a stalled stream).
+
+    The sim sends to ``sim_side_port``; the relay forwards to the companion at
+    ``("127.0.0.1", client_port)`` from its other socket, and what the companion
+    answers goes back to the sim at ``sim_addr`` (known once the sim has sent)."""
+
+    def __init__(self, client_port: int, loss: float = 0.0, delay_s: float = 0.0,
+                 seed: int = 0):
+        import heapq
+        import random
+        import select
+        import threading
+        import time
+
+        self._heapq, self._select, self._time = heapq, select, time
+        self.loss, self.delay_s = loss, delay_s
+        self.rng = random.Random(seed)
+        self.paused = False
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
+        self.a.bind(("127.0.0.1", 0))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # companion side
+        self.b.bind(("127.0.0.1", 0))
+        self.sim_side_port = self.a.getsockname()[1]
+        self.client = ("127.0.0.1", client_port)
+        self.sim_addr = None
+        self.queue: list = []
+        self.passed = self.dropped = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        seq = 0
+        while not self._stop.is_set():
+            now = self._time.monotonic()
+            while self.queue and self.queue[0][0] <= now:
+                _, _, sock, data, dest = self._heapq.heappop(self.queue)
+                try:
+                    sock.sendto(data, dest)
+                except OSError:
+                    pass
+            wait = 0.005 if self.queue else 0.05
+            r, _, _ = self._select.select([self.a, self.b], [], [], wait)
+            for s in r:
+                data, addr = s.recvfrom(65536)
+                if s is self.a:
+                    self.sim_addr = addr
+                    out, dest = self.b, self.client
+                else:
+                    if self.sim_addr is None:
+                        continue
+                    out, dest = self.a, self.sim_addr
+                if self.paused or self.rng.random() < self.loss:
+                    self.dropped += 1
+                    continue
+                self.passed += 1
+                seq += 1
+                self._heapq.heappush(self.queue, (now + self.delay_s, seq, out, data, dest))
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(2)
+        self.a.close()
+        self.b.close()
