@@ -292,8 +292,8 @@ class Vehicle:
             if new != old:
                 self._mode_changed(old, new)
             if m.system_status == mavlink.MAV_STATE_EMERGENCY and self.crash is None:
-                self.crash = "vehicle in emergency state"
                 self.streamer.stop()
+                self.crash = "vehicle in emergency state"
                 self._event("crash", reason=self.crash)
         elif t == "EXTENDED_SYS_STATE":
             tm.landed_state = LANDED_STATES.get(m.landed_state, str(m.landed_state))
@@ -308,16 +308,16 @@ class Vehicle:
             tm.texts.append(text)
             del tm.texts[:-100]
             if "collision" in text.lower() and self.crash is None:
-                self.crash = text
                 self.streamer.stop()
+                self.crash = text
                 self._event("crash", reason=text)
 
     def _mode_changed(self, old: str, new: str) -> None:
         log.info("vehicle mode %s -> %s", old, new)
         if self._owns_offboard and old == "OFFBOARD" and new not in self._expected_modes:
-            self.override = f"vehicle left OFFBOARD for {new}, not by the companion"
             self._owns_offboard = False
-            self.streamer.stop()
+            self.streamer.stop()  # first: once override is visible, nothing streams
+            self.override = f"vehicle left OFFBOARD for {new}, not by the companion"
             log.warning("pilot override: %s; companion stopped commanding", self.override)
             self._event("pilot_override", mode=new)
 

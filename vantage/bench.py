@@ -16,6 +16,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "detector": ("shipped detector: fps, latency, mAP, ECE", "perception.bench:bench_detector"),
     "camera": ("world render fps, SITL + 30 Hz camera real-time factor, frame latency",
                "flightsim.bench_camera:bench_camera"),
+    "e2e": ("companion vs vantage sim --world train: frame-to-setpoint latency, detector "
+            "rate, peak RSS", "companion.bench:bench_e2e"),
 }
 
 

@@ -118,3 +118,24 @@ def test_demo_without_a_detector_says_which_command_makes_it(tmp_path):
     assert r.returncode == 2
     assert "ssd_vgg.pt is missing" in r.stderr and "make models" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.sitl
+def test_bench_e2e_measures_latency_rate_and_rss(tmp_path, tiny_models):
+    from companion.bench import bench_e2e
+
+    world = tmp_path / "w.yaml"
+    world.write_text(yaml.safe_dump(WORLD))
+    r = bench_e2e(seconds=3.0, checkpoint=str(tiny_models / "ssd_vgg.pt"), world=str(world))
+    print(r)
+    assert r["frames"] >= 5 and r["detector_hz"] > 1.0
+    assert 0 < r["frame_to_setpoint_ms_p50"] <= r["frame_to_setpoint_ms_p95"] < 2000
+    assert r["peak_rss_mb"] > 50
+
+
+def test_bench_e2e_without_a_detector_is_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "vantage.cli", "bench", "e2e", "--checkpoint",
+                        str(tmp_path / "none.pt")], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "none.pt is missing" in r.stderr
+    assert "Traceback" not in r.stderr
