@@ -233,13 +233,14 @@ class Link:
             if not self._cond.wait_for(predicate, timeout_s):
                 raise LinkTimeout(what, timeout_s)
 
-    def command(self, command: int, *params: float, timeout_s: float = 1.0,
-                retries: int = 5, done: Callable[[], bool] | None = None) -> None:
+    def command(self, command: int, *params: float, timeout_s: float = 0.5,
+                retries: int = 8, done: Callable[[], bool] | None = None) -> None:
         """COMMAND_LONG ``command`` with up to 7 params; returns when ACCEPTED.
 
         Resent (``confirmation`` counting up) when no COMMAND_ACK comes within
         ``timeout_s``; raises :class:`CommandDenied` on any other result and
-        :class:`LinkTimeout` after ``retries`` unanswered tries. ``done()``: the
+        :class:`LinkTimeout` after ``retries`` unanswered tries (8 × 0.5 s: on a
+        link losing 20 % each way a try fails 36 % of the time, all 8 < 0.03 %). ``done()``: the
         command's effect is visible in telemetry — on a lossy link the first try
         may have worked and only its ACK was lost, so a retry refused because
         it is already done (take-off while climbing) counts as accepted.
