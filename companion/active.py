@@ -56,7 +56,13 @@ class ActiveConfig:
     budget_s: float = math.inf
     point_gimbal: bool = True
     min_radius_m: float = 3.0
-    track_gate_px: float = 80.0
+    #: a detection is the tracked (or hinted) target when its box, grown by this
+    #: margin, contains the target's projection
+    track_margin_px: float = 10.0
+    #: where the object of interest roughly is (NED, m; d of its centre), e.g. from a
+    #: search or the mission: until it is localised, the target is a detection whose
+    #: box contains the hint's projection, not the best-scoring one anywhere
+    target_hint_ned_m: tuple[float, float, float] | None = None
     geofence: Geofence = field(default_factory=Geofence)
 
     def __post_init__(self):
@@ -169,21 +175,22 @@ class ActivePerception:
         if not cands:
             return 0.0, None
         est = self.track.estimate
+        if est is None:
+            est = self.cfg.target_hint_ned_m
         f = pf.frame
         if est is not None:
+            # the target's centre projects inside its own box: other boxes are other things
             uv, depth = project(np.asarray([est]), f.pose, f.intrinsics)
-            if depth[0] > 0:
-                u, v = uv[0]
-
-                def dist(d):
-                    x1, y1, x2, y2 = d.box_xyxy
-                    return math.hypot((x1 + x2) / 2 - u, (y1 + y2) / 2 - v)
-
-                near = [d for d in cands if dist(d) <= self.cfg.track_gate_px]
-                if not near:
-                    return 0.0, None
-                best = max(near, key=lambda d: (d.score, -dist(d)))
-                return float(best.score), tuple(best.box_xyxy)
+            if depth[0] <= 0:
+                return 0.0, None
+            u, v = uv[0]
+            m = self.cfg.track_margin_px
+            near = [d for d in cands if d.box_xyxy[0] - m <= u <= d.box_xyxy[2] + m
+                    and d.box_xyxy[1] - m <= v <= d.box_xyxy[3] + m]
+            if not near:
+                return 0.0, None
+            best = max(near, key=lambda d: d.score)
+            return float(best.score), tuple(best.box_xyxy)
         best = max(cands, key=lambda d: d.score)
         return float(best.score), tuple(best.box_xyxy)
 

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.active import ActiveConfig, ActivePerception, ActiveResult
-from companion.geometry import Geofence
+from companion.geometry import SIZE_PRIOR_HEIGHT_M, Geofence
 from companion.link import CompanionError
 from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
 from companion.video import VideoInput
@@ -83,7 +83,9 @@ def _perceive(ctx: MissionContext, s) -> None:
     cfg = ActiveConfig(label=s.label, p_thres=s.threshold, max_rounds=s.rounds,
                        budget_m=s.budget_m, budget_s=s.budget_s, settle_s=s.settle_s,
                        initial_frames=s.initial_frames,
-                       geofence=Geofence(g.radius_m, g.min_alt_m, g.max_alt_m))
+                       geofence=Geofence(g.radius_m, g.min_alt_m, g.max_alt_m),
+                       target_hint_ned_m=None if s.target_ne_m is None else
+                       (*s.target_ne_m, -SIZE_PRIOR_HEIGHT_M.get(s.label, 1.5) / 2))
     ap = ActivePerception(ctx.vehicle, ctx.video, ctx.detector, ctx.policy_for(s.policy), cfg,
                           on_event=ctx.on_event, on_frame=ctx.on_frame)
     res = ap.run()

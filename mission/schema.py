@@ -72,6 +72,8 @@ class Perceive(StrictModel):
     budget_s: float = Field(math.inf, gt=0)
     settle_s: float = Field(1.0, ge=0, le=30)
     initial_frames: int = Field(3, ge=1, le=100)
+    target_ne_m: tuple[float, float] | None = Field(
+        None, description="rough position of the object of interest (local NED, m)")
 
 
 class Land(StrictModel):

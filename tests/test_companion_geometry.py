@@ -112,3 +112,26 @@ def test_geofence_clips_and_says_why():
     assert d == -30.0 and "45.0 m > 30.0 m" in why[0]
     with pytest.raises(ValueError):
         Geofence(radius_m=10, min_alt_m=20, max_alt_m=10)
+
+
+def test_target_hint_picks_the_detection_where_the_target_projects():
+    from companion.active import ActiveConfig, ActivePerception
+    from companion.video import PosedFrame
+    from flightsim.stream import Frame
+    from perception.detection import Detection
+
+    hint = (20.0, 2.0, -0.75)
+    pose = CameraPose.look_at((2.0, 2.0, -10.0), hint)
+    (u, v), = project(np.asarray([hint]), pose, INTR)[0]
+    img = np.zeros((240, 420, 3), np.uint8)
+    pf = PosedFrame(Frame(0, 0, pose, INTR, img), None, None, 0.0)
+    near = Detection("car", 0.3, (u - 10, v - 5, u + 10, v + 5))
+    elsewhere = Detection("car", 0.8, (395.0, 80.0, 419.0, 100.0))  # a false positive
+    ap = ActivePerception(None, None, None, None, ActiveConfig(target_hint_ned_m=hint))
+    assert ap.select(pf, [elsewhere, near]) == (0.3, near.box_xyxy)
+    # no hint: the best-scoring one
+    ap = ActivePerception(None, None, None, None, ActiveConfig())
+    assert ap.select(pf, [elsewhere, near]) == (0.8, elsewhere.box_xyxy)
+    # a hint with nothing near it: the target is not seen
+    far_hint = ActiveConfig(target_hint_ned_m=(20.0, -12.0, -0.75))
+    assert ActivePerception(None, None, None, None, far_hint).select(pf, [near]) == (0.0, None)
