@@ -18,10 +18,13 @@ import importlib
 import logging
 import sys
 
+from vantage.errors import UserError  # re-exported: vantage.cli.UserError
+
 # name -> (help, "module:setup_function")
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
-    "demo": ("fly the main user journey end to end and report it", "vantage.demo:setup"),
+    "demo": ("fly the main user journey end to end and report it",
+             "vantage.demo_active:setup"),
     "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
     "sim": ("run the simulated vehicle as a PX4-compatible MAVLink autopilot",
             "flightsim.sitl:setup"),
@@ -32,6 +35,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport)",
              "perception.eval_teleport:setup"),
     "train": ("train a model: vantage train detector | nav", "perception.cli:setup_train"),
+    "companion": ("the onboard daemon: active perception over MAVLink",
+                  "companion.daemon:setup"),
+    "mission": ("check or fly a mission file (vantage mission check|run FILE)",
+                "mission.cli:setup"),
     "world": ("inspect worlds: contact sheet, layout info, demo stream",
               "flightsim.world_cli:setup"),
     "view": ("watch the camera stream in a browser (MJPEG over HTTP) or save frames",
@@ -39,8 +46,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
-    """An error the user can fix; the CLI prints it as one line, exit 2."""
 
 
 def main(argv: list[str] | None = None) -> int:

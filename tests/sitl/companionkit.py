@@ -1,0 +1,187 @@
+"""Helpers for companion SITL tests: ``vantage sim --world`` on free ports with the
+companion's link, vehicle and video in-process, and TEST DOUBLES for the detector
+and the policy (never shipped as product)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import yaml
+
+from companion.link import Link
+from companion.vehicle import Vehicle
+from companion.video import VideoInput
+from perception.detection import Detection, Detector
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+CAR_NE = (25.0, 0.0)
+WORLD = {
+    "name": "tiny", "extent_m": 80, "spawn_radius_m": 20,
+    "ground": {"base": "grass", "texture_size": 512, "parking_lot": False},
+    "sun": {"azimuth_deg": [200, 200], "elevation_deg": [45, 45]},
+    "population": {k: 0 for k in ("cars", "persons", "trees", "hedges", "walls", "buildings",
+                                  "distractors")},
+    "objects": [{"kind": "car", "style": "saloon", "pos_ne_m": list(CAR_NE), "yaw_deg": 90.0,
+                 "color": [0.8, 0.1, 0.1]}],
+}
+
+
+class RedCarDetector(Detector):
+    """TEST DOUBLE, not a product detector: box of the red pixels, score = width / 120 px."""
+
+    classes = ("car",)
+
+    def detect_batch(self, images):
+        out = []
+        for im in images:
+            rgb = im.astype(np.int32)
+            mask = (rgb[..., 0] > 90) & (rgb[..., 0] > 2 * rgb[..., 1]) \
+                & (rgb[..., 0] > 2 * rgb[..., 2])
+            if mask.sum() < 8:
+                out.append([])
+                continue
+            ys, xs = np.nonzero(mask)
+            box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+            out.append([Detection("car", min(0.99, (box[2] - box[0]) / 120.0), box)])
+        return out
+
+
+class FixedPolicy:
+    """TEST DOUBLE: always the same proposal."""
+
+    def __init__(self, rotation_rad: float, translation_m: float):
+        self.p = (rotation_rad, translation_m)
+        self.images = 0
+
+    def propose(self, image):
+        self.images += 1
+        return self.p
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+
+def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None,
+              api_target: int | None = None):
+    """``vantage sim --world`` (a tiny world file) on free ports, own process group:
+    returns ``(proc, api_target, gcs_port)``; stop it with :func:`stop_proc`."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(world or WORLD))
+    api_target = api_target or free_udp_port()
+    gcs_port = free_udp_port()
+    cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
+           "--api-port", "0", "--gcs-port", str(gcs_port), "--api-target", str(api_target),
+           "--gcs-target", "0", "--world", str(path), "--video-port", str(video_port)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True, text=True)
+    return proc, api_target, gcs_port
+
+
+def stop_proc(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    return proc.stdout.read()[-2000:] if proc.stdout else ""
+
+
+class CompanionRig:
+    """``vantage sim --world`` (subprocess) + Link/Vehicle/VideoInput in-process."""
+
+    def __init__(self, tmp_path, speed_factor: float = 2.0, world: dict | None = None,
+                 max_speed_m_s: float = 4.0):
+        self.video = VideoInput(port=0, host="127.0.0.1")
+        self.proc, self.api_target, self.gcs_port = start_sim(tmp_path, self.video.port,
+                                                              speed_factor, world)
+        self.link = Link(f"udpin:127.0.0.1:{self.api_target}").start()
+        self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
+        self.video.history = self.vehicle.history
+        self.video.start()
+
+    def close(self) -> str:
+        self.video.close()
+        self.link.close()
+        return stop_proc(self.proc)
+
+
+class LossyProxy:
+    """A UDP relay between the sim's API link and the companion that drops a share
+    of the datagrams and delays the rest (both directions), seeded; ``paused``
+    drops everything (a stalled stream).
+
+    The sim sends to ``sim_side_port``; the relay forwards to the companion at
+    ``("127.0.0.1", client_port)`` from its other socket, and what the companion
+    answers goes back to the sim at ``sim_addr`` (known once the sim has sent)."""
+
+    def __init__(self, client_port: int, loss: float = 0.0, delay_s: float = 0.0,
+                 seed: int = 0):
+        import heapq
+        import random
+        import select
+        import threading
+        import time
+
+        self._heapq, self._select, self._time = heapq, select, time
+        self.loss, self.delay_s = loss, delay_s
+        self.rng = random.Random(seed)
+        self.paused = False
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
+        self.a.bind(("127.0.0.1", 0))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # companion side
+        self.b.bind(("127.0.0.1", 0))
+        self.sim_side_port = self.a.getsockname()[1]
+        self.client = ("127.0.0.1", client_port)
+        self.sim_addr = None
+        self.queue: list = []
+        self.passed = self.dropped = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        seq = 0
+        while not self._stop.is_set():
+            now = self._time.monotonic()
+            while self.queue and self.queue[0][0] <= now:
+                _, _, sock, data, dest = self._heapq.heappop(self.queue)
+                try:
+                    sock.sendto(data, dest)
+                except OSError:
+                    pass
+            wait = 0.005 if self.queue else 0.05
+            r, _, _ = self._select.select([self.a, self.b], [], [], wait)
+            for s in r:
+                data, addr = s.recvfrom(65536)
+                if s is self.a:
+                    self.sim_addr = addr
+                    out, dest = self.b, self.client
+                else:
+                    if self.sim_addr is None:
+                        continue
+                    out, dest = self.a, self.sim_addr
+                if self.paused or self.rng.random() < self.loss:
+                    self.dropped += 1
+                    continue
+                self.passed += 1
+                seq += 1
+                self._heapq.heappush(self.queue, (now + self.delay_s, seq, out, data, dest))
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(2)
+        self.a.close()
+        self.b.close()

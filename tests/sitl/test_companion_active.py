@@ -1,0 +1,107 @@
+"""The companion against ``vantage sim --world`` (a subprocess): take off, Phase 1-3
+with a deterministic policy — the vehicle visits a1..a4 and the end, the best
+confidence is recorded — then a ground-station mode change makes it yield.
+
+The detector here is a TEST DOUBLE (companionkit.RedCarDetector): it finds the red
+car by its colour in the streamed image and scores it by its width in pixels
+(closer = more confident), so confidence is a real function of what the camera sees."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from companionkit import CAR_NE, CompanionRig, FixedPolicy, RedCarDetector
+from pymavlink import mavutil
+
+from companion.active import ActiveConfig, ActivePerception
+from companion.geometry import Geofence
+
+
+@pytest.mark.sitl
+def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
+    rig = CompanionRig(tmp_path)
+    gcs = None
+    try:
+        veh, video = rig.vehicle, rig.video
+        veh.wait_connected(30.0)
+        veh.takeoff(8.0)
+        policy = FixedPolicy(0.5, -8.0)
+        cfg = ActiveConfig(label="car", settle_s=0.5, arrive_tol_m=0.8, point_gimbal=True,
+                           geofence=Geofence(radius_m=60.0, min_alt_m=3.0, max_alt_m=30.0))
+        events = []
+        ap = ActivePerception(veh, video, RedCarDetector(), policy, cfg,
+                              on_event=lambda k, d: events.append((k, d)))
+        res = ap.run()
+        print(res.summary())
+        assert res.outcome in ("improved", "not_improved"), res.summary()
+        assert policy.images == 1
+        names = [v.name for v in res.views]
+        assert names == ["initial", "a1", "a2", "a3", "a4", "end"]
+        # the camera was at each waypoint when it detected (frames joined to the pose)
+        for v, wp in zip(res.views[1:], res.waypoints, strict=True):
+            assert v.name == wp.name
+            assert math.dist(v.camera_pos_ned_m[:2], wp.pos_ned_m[:2]) < 1.5, (v, wp)
+        # localised near the true car (centre at half its height)
+        assert math.dist(res.target_ned_m[:2], CAR_NE) < 2.5, res.target_ned_m
+        # the path: bearing from the car rotated +0.5 rad (clockwise), radius 25 -> 17
+        end = res.waypoints[-1]
+        assert end.radius_m == pytest.approx(17.0, abs=1.5)
+        # the best view is the most confident of all, and approaching made it better
+        assert res.best.confidence == max(v.confidence for v in res.views)
+        assert res.initial_confidence < 0.9
+        assert res.final_confidence > res.initial_confidence
+        assert res.outcome == "improved"
+        assert res.best.image is not None and res.best.image.shape == (240, 420, 3)
+        assert [k for k, _ in events].count("detect") >= 6
+
+        # a ground station switches to Hold: the companion yields
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.gcs_port}", source_system=255,
+                                         source_component=190, dialect="common")
+        assert veh.tm.mode == "OFFBOARD"
+        for _ in range(20):
+            gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
+            if veh.override is not None:
+                break
+            time.sleep(0.25)
+        veh.wait_until(lambda: veh.override is not None, 5.0, "override", check=False)
+        assert not veh.streamer.running
+    finally:
+        if gcs is not None:
+            gcs.close()
+        print(rig.close())
+
+
+@pytest.mark.sitl
+def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
+    import threading
+
+    from companionkit import start_sim, stop_proc
+
+    from companion.daemon import Session, watch
+    from companion.video import VideoInput
+
+    port = VideoInput(port=0, host="127.0.0.1")  # reserve a free port for the stream
+    video_port = port.port
+    port.close()
+    proc, api, _ = start_sim(tmp_path, video_port)
+    session = None
+    try:
+        session = Session(f"udpin:127.0.0.1:{api}", video_port)
+        veh = session.vehicle
+        veh.wait_connected(30.0)
+        veh.takeoff(8.0)  # PX4 holds after take-off
+        veh.wait_until(lambda: veh.tm.mode == "HOLD" and veh.tm.landed_state == "IN_AIR",
+                       10.0, "hold in the air")
+        cfg = ActiveConfig(label="car", settle_s=0.3, n_intermediate=1)
+        results = watch(session, RedCarDetector(), FixedPolicy(0.0, -6.0), cfg, None,
+                        threading.Event(), trigger_frames=3, max_runs=1)
+        (res,) = results
+        assert [v.name for v in res.views] == ["initial", "a1", "end"]
+        assert res.final_confidence > res.initial_confidence
+        assert veh.tm.mode == "OFFBOARD"  # holding at the best end point, still streaming
+    finally:
+        if session is not None:
+            session.close()
+        print(stop_proc(proc))

@@ -1,0 +1,243 @@
+"""companion.link / companion.vehicle against a scripted fake autopilot over UDP:
+ACCEPTED returns, a refusal raises CommandDenied, silence raises LinkTimeout after
+the retries; heartbeats as an onboard controller; pilot override detection."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from companion.link import COMPANION_COMPID, CommandDenied, Link, LinkTimeout
+from companion.vehicle import PilotOverride, Vehicle, mode_name
+
+mavlink = mavutil.mavlink
+OFFBOARD = 6 << 16
+HOLD = (4 << 16) | (3 << 24)
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class FakeAutopilot:
+    """Sends heartbeats (sysid 1, compid 1) and answers COMMAND_LONG per ``results``
+    (command -> MAV_RESULT; a command not in it gets no answer at all)."""
+
+    def __init__(self, port: int, results: dict[int, int]):
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                               source_component=1, dialect="common")
+        self.results = results
+        self.received: list = []
+        self.custom_mode = HOLD
+        self.silent = False  # stop sending heartbeats (a lost link)
+        self.lose_first_ack = False  # the first try's ACK is lost on the way back
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        last_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last_hb > 0.1 and not self.silent:
+                last_hb = now
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
+                                             mavlink.MAV_AUTOPILOT_PX4,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                             self.custom_mode, mavlink.MAV_STATE_STANDBY)
+            m = self.conn.recv_match(blocking=True, timeout=0.02)
+            if m is None:
+                continue
+            self.received.append(m)
+            if m.get_type() == "COMMAND_LONG" and self.lose_first_ack and m.confirmation == 0:
+                continue
+            if m.get_type() == "COMMAND_LONG" and m.command in self.results:
+                self.conn.mav.command_ack_send(m.command, self.results[m.command], 0, 0,
+                                               m.get_srcSystem(), m.get_srcComponent())
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(2)
+        self.conn.close()
+
+
+@pytest.fixture
+def pair():
+    made = []
+
+    def make(results):
+        port = free_port()
+        link = Link(f"udpin:127.0.0.1:{port}", heartbeat_hz=10.0).start()
+        ap = FakeAutopilot(port, results)
+        made.append((link, ap))
+        link.wait_heartbeat(5.0)
+        return link, ap
+
+    try:
+        yield make
+    finally:
+        for link, ap in made:
+            link.close()
+            ap.close()
+
+
+def test_accepted_command_returns_and_heartbeats_say_onboard_controller(pair):
+    link, ap = pair({400: mavlink.MAV_RESULT_ACCEPTED})
+    link.command(400, 1, timeout_s=1.0)
+    time.sleep(0.3)
+    hbs = [m for m in ap.received if m.get_type() == "HEARTBEAT"]
+    assert hbs, "no companion heartbeat"
+    assert hbs[0].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hbs[0].autopilot == mavlink.MAV_AUTOPILOT_INVALID
+    assert hbs[0].get_srcComponent() == COMPANION_COMPID
+    cmds = [m for m in ap.received if m.get_type() == "COMMAND_LONG"]
+    assert len(cmds) == 1 and cmds[0].param1 == 1 and cmds[0].target_system == 1
+
+
+def test_denied_command_raises_command_denied(pair):
+    link, _ = pair({176: mavlink.MAV_RESULT_DENIED})
+    with pytest.raises(CommandDenied) as err:
+        link.command(176, 1, 6, 0, timeout_s=1.0)
+    assert err.value.command == 176 and err.value.result == mavlink.MAV_RESULT_DENIED
+    assert "DO_SET_MODE" in str(err.value) and "DENIED" in str(err.value)
+
+
+def test_unanswered_command_is_retried_then_link_timeout(pair):
+    link, ap = pair({})
+    t0 = time.monotonic()
+    with pytest.raises(LinkTimeout) as err:
+        link.command(21, timeout_s=0.3, retries=3)
+    assert 0.85 < time.monotonic() - t0 < 3.0
+    assert err.value.seconds == pytest.approx(0.9)
+    assert "COMMAND_ACK for MAV_CMD_NAV_LAND" in err.value.what
+    time.sleep(0.1)
+    tries = [m for m in ap.received if m.get_type() == "COMMAND_LONG"]
+    assert [m.confirmation for m in tries] == [0, 1, 2]
+
+
+def test_silent_vehicle_is_a_link_timeout():
+    link = Link(f"udpin:127.0.0.1:{free_port()}").start()
+    try:
+        with pytest.raises(LinkTimeout, match="heartbeat from system 1"):
+            link.wait_heartbeat(0.3)
+    finally:
+        link.close()
+
+
+def test_mode_names_follow_px4_custom_mode():
+    assert mode_name(OFFBOARD) == "OFFBOARD"
+    assert mode_name(HOLD) == "HOLD"
+    assert mode_name((4 << 16) | (6 << 24)) == "LAND"
+    assert mode_name(99 << 16).startswith("UNKNOWN")
+
+
+def test_pilot_override_stops_the_streamer_and_yields(pair):
+    link, ap = pair({176: mavlink.MAV_RESULT_ACCEPTED})
+    veh = Vehicle(link)
+    veh.wait_until(lambda: veh.tm.mode == "HOLD", 2.0, "hold", check=False)
+    veh.tm.pos_ned_m = (0.0, 0.0, -5.0)
+    veh.streamer.set((0.0, 0.0, -5.0), 0.0)
+    veh.streamer.start()
+    veh._owns_offboard = True  # as after start_offboard()
+    ap.custom_mode = OFFBOARD
+    veh.wait_until(lambda: veh.tm.mode == "OFFBOARD", 2.0, "offboard", check=False)
+    assert veh.override is None
+    ap.custom_mode = HOLD  # a ground station switches to Hold
+    veh.wait_until(lambda: veh.override is not None, 2.0, "override", check=False)
+    assert "left OFFBOARD for HOLD" in veh.override
+    assert not veh.streamer.running
+    n = len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"])
+    time.sleep(0.3)
+    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) \
+        <= n + 1  # at most one in flight when it stopped
+    with pytest.raises(PilotOverride):
+        veh.goto((5.0, 0.0, -5.0))
+
+
+def test_streamer_sends_at_least_20_hz_while_running(pair):
+    link, ap = pair({})
+    veh = Vehicle(link)
+    veh.streamer.set((1.0, 2.0, -5.0), 0.5)
+    t0 = time.monotonic()
+    veh.streamer.start()
+    time.sleep(1.0)
+    veh.streamer.stop()
+    dt = time.monotonic() - t0
+    time.sleep(0.1)
+    sps = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sps) / dt >= 20.0, len(sps)
+    m = sps[-1]
+    assert (m.x, m.y, m.z) == pytest.approx((1.0, 2.0, -5.0)) and m.yaw == pytest.approx(0.5)
+    assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and m.type_mask == 0b100111111000
+    n = len(sps)
+    time.sleep(0.3)
+    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) == n
+
+
+def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
+    link, ap = pair({})
+    veh = Vehicle(link, max_speed_m_s=2.0)
+    s = veh.streamer
+    veh.tm.pos_ned_m = (0.0, 0.0, -5.0)
+    s.set((0.0, 0.0, -5.0))
+    s.send_once()
+    s.set((10.0, 0.0, -5.0), look_at_ned_m=(10.0, 10.0, 0.0))
+    for k in range(1, 6):  # 0.25 s of sim time per send, whatever the wall time
+        veh.tm.time_us = k * 250_000
+        s.send_once()
+    assert s.carrot_ned_m == pytest.approx((2.5, 0.0, -5.0))  # 5 sends x 0.25 s x 2 m/s
+    time.sleep(0.1)
+    last = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][-1]
+    assert last.yaw == pytest.approx(math.atan2(10.0, 10.0))  # facing the look-at point
+    with pytest.raises(ValueError, match="finite"):
+        s.set((math.nan, 0.0, -5.0))
+
+
+def test_link_loss_is_noticed_and_recovered():
+    from companion.daemon import Session
+
+    port = free_port()
+    session = Session(f"udpin:127.0.0.1:{port}", video_port=0, link_loss_s=0.5)
+    ap = FakeAutopilot(port, {})
+    try:
+        session.link.wait_heartbeat(5.0)
+        assert not session.link_lost
+        ap.silent = True
+        end = time.monotonic() + 5.0
+        while not session.link_lost and time.monotonic() < end:
+            time.sleep(0.1)
+        assert session.link_lost
+        ap.silent = False
+        end = time.monotonic() + 5.0
+        while session.link_lost and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not session.link_lost
+    finally:
+        session.close()
+        ap.close()
+
+
+def test_say_sends_statustext(pair):
+    link, ap = pair({})
+    Vehicle(link).say("AP: improved 0.42->0.58 and more text that is too long to fit", 5)
+    time.sleep(0.3)
+    (st,) = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert st.severity == 5 and st.text == "AP: improved 0.42->0.58 and more text that is too "
+
+
+def test_retry_refused_because_already_done_counts_as_accepted(pair):
+    # the take-off worked but its ACK was lost; the retry is refused ("already flying")
+    link, ap = pair({22: mavlink.MAV_RESULT_DENIED})
+    ap.lose_first_ack = True
+    link.command(22, timeout_s=0.3, done=lambda: True)
+    with pytest.raises(CommandDenied):
+        link.command(22, timeout_s=0.3, done=lambda: False)
