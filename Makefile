@@ -27,10 +27,13 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch (2-core CPU: ~10 min data, ~60 min training)
+# Rebuild the shipped detector from scratch: data (~7 min on 2 cores), 12 epochs
+# from scratch, then 6 warm-started epochs (~20 + ~10 min on an idle 2-core machine)
 models: $(STAMP)
 	$(BIN)/vantage data detection --out data/detection --workers 2
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 12
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg_stage1.pt --epochs 12
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 6 \
+		--lr 1e-3 --init models/ssd_vgg_stage1.pt
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
