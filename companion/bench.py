@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,15 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vantage.net import free_udp_port as _free_udp_port
+
 REPO = Path(__file__).resolve().parent.parent
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str = "train",

@@ -21,12 +21,13 @@ import os
 import platform
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
 
 import jsbsim
+
+from vantage.net import free_udp_port as _free_udp_port
 
 from .config import VehicleConfig
 from .control import Setpoint
@@ -68,14 +69,6 @@ def _square_mission(sim: Simulation, seconds: float) -> None:
         sim.set_setpoint(Setpoint.position(n, e, -10.0))
         sim.run_for(min(6.0, seconds - sim.time_s))
         i += 1
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _client_main(ports: list[int]) -> None:

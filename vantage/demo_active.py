@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -25,16 +24,9 @@ from pathlib import Path
 
 from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
 from vantage.errors import UserError
+from vantage.net import free_udp_port as _free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> None:

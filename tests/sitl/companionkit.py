@@ -17,6 +17,7 @@ from companion.link import Link
 from companion.vehicle import Vehicle
 from companion.video import VideoInput
 from perception.detection import Detection, Detector
+from vantage.net import free_udp_port
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CAR_NE = (25.0, 0.0)
@@ -61,15 +62,6 @@ class FixedPolicy:
     def propose(self, image):
         self.images += 1
         return self.p
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
 
 
 def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None,
