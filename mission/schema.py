@@ -28,7 +28,7 @@ from typing import Literal
 import yaml
 from pydantic import Field, ValidationError, field_validator
 
-from vantage.configfile import ConfigError, StrictModel
+from vantage.configfile import ConfigError, StrictModel, read_yaml
 
 
 class Takeoff(StrictModel):
@@ -209,16 +209,6 @@ def validate_mission(data, source: str = "<mapping>",
 
 def load_mission(path: str | Path) -> Mission:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(str(path), [("", f"cannot read file: {err.strerror}")]) from None
-    try:
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise ConfigError(str(path), [("", f"{where}invalid YAML")]) from None
+    data, node = read_yaml(path, with_node=True)
     lines = _lines(node) if node is not None else {}
     return validate_mission(data, str(path), lines)

@@ -65,19 +65,29 @@ def load_yaml(model: type[M], path: str | Path, overrides: dict[str, Any] | None
     nested mappings merged key by key.
     """
     path = Path(path)
+    data, _ = read_yaml(path)
+    if overrides:
+        data = merge(data or {}, overrides)
+    return validate_mapping(model, data, str(path))
+
+
+def read_yaml(path: str | Path, with_node: bool = False) -> tuple[Any, Any]:
+    """``(data, node)`` of a YAML file; ``node`` (the composed tree, which knows
+    line numbers) only when ``with_node``. Unreadable or invalid files raise
+    :class:`ConfigError` naming the file (and line, column)."""
+    path = Path(path)
     try:
         text = path.read_text()
     except OSError as err:
         raise ConfigError(str(path), [("", f"cannot read file: {err.strerror}")]) from None
     try:
+        node = yaml.compose(text) if with_node else None
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         raise ConfigError(str(path), [("", f"{where}invalid YAML")]) from None
-    if overrides:
-        data = merge(data or {}, overrides)
-    return validate_mapping(model, data, str(path))
+    return data, node
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
