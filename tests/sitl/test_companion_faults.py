@@ -57,7 +57,7 @@ def test_mission_completes_with_20_percent_loss_and_50_ms_delay(tmp_path):
 
 @pytest.mark.sitl
 @pytest.mark.xfail(strict=False, reason=(
-    "known flaky (2 of 6 clean-clone runs on 12 Dec): after the stall the companion "
+    "known flaky (3 of 4 clean-clone runs on 12 Dec): after the stall the companion "
     "sometimes sees no frame newer than its wait point within 5 s; under investigation, "
     "see the closing note of that session"))
 def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
