@@ -131,10 +131,17 @@ class LossyProxy:
         self.loss, self.delay_s = loss, delay_s
         self.rng = random.Random(seed)
         self.paused = False
+        # raw camera frames are ~300 kB bursts of 60 kB datagrams: a default-sized
+        # receive buffer (~200 kB) overflows while this thread waits for the GIL,
+        # and one lost chunk loses the frame; 8 MB and draining every datagram per
+        # wake-up keeps the relay lossless unless told otherwise
         self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # sim side
-        self.a.bind(("127.0.0.1", 0))
         self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # companion side
-        self.b.bind(("127.0.0.1", 0))
+        for sock in (self.a, self.b):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 << 20)
+            sock.bind(("127.0.0.1", 0))
+            sock.setblocking(False)
         self.sim_side_port = self.a.getsockname()[1]
         self.client = ("127.0.0.1", client_port)
         self.sim_addr = None
@@ -157,20 +164,32 @@ class LossyProxy:
             wait = 0.005 if self.queue else 0.05
             r, _, _ = self._select.select([self.a, self.b], [], [], wait)
             for s in r:
-                data, addr = s.recvfrom(65536)
-                if s is self.a:
-                    self.sim_addr = addr
-                    out, dest = self.b, self.client
-                else:
-                    if self.sim_addr is None:
+                while True:  # drain: everything that arrived since the last wake-up
+                    try:
+                        data, addr = s.recvfrom(65536)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        break  # closed
+                    if s is self.a:
+                        self.sim_addr = addr
+                        out, dest = self.b, self.client
+                    else:
+                        if self.sim_addr is None:
+                            continue
+                        out, dest = self.a, self.sim_addr
+                    if self.paused or self.rng.random() < self.loss:
+                        self.dropped += 1
                         continue
-                    out, dest = self.a, self.sim_addr
-                if self.paused or self.rng.random() < self.loss:
-                    self.dropped += 1
-                    continue
-                self.passed += 1
-                seq += 1
-                self._heapq.heappush(self.queue, (now + self.delay_s, seq, out, data, dest))
+                    self.passed += 1
+                    seq += 1
+                    if self.delay_s <= 0:
+                        try:
+                            out.sendto(data, dest)
+                        except OSError:
+                            pass
+                        continue
+                    self._heapq.heappush(self.queue, (now + self.delay_s, seq, out, data, dest))
 
     def close(self):
         self._stop.set()

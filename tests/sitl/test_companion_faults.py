@@ -56,10 +56,6 @@ def test_mission_completes_with_20_percent_loss_and_50_ms_delay(tmp_path):
 
 
 @pytest.mark.sitl
-@pytest.mark.xfail(strict=False, reason=(
-    "known flaky (3 of 4 clean-clone runs on 12 Dec): after the stall the companion "
-    "sometimes sees no frame newer than its wait point within 5 s; under investigation, "
-    "see the closing note of that session"))
 def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
     mission = load_mission(os.path.join(EXAMPLES, "perceive_car.yaml"))
     video_client = free_udp_port()
@@ -90,7 +86,7 @@ def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
                 return super().detect_batch(images)
 
         res = run_mission(mission, veh, video, StallingDetector(), lambda n: FixedPolicy(0.4, -6))
-        print(res.summary(), stall.dropped)
+        print(res.summary(), stall.dropped, video.reader.reassembler.dropped)
         assert stalls and stall.dropped > 20  # ~2 s of 30 Hz frames did not arrive
         assert res.completed, res.error
         (ap,) = res.perceive
