@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean models
+.PHONY: demo test lint bench venv clean models nav-models table1
 
 $(STAMP): requirements.txt requirements-dev.txt setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,21 @@ models: $(STAMP)
 	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg_stage1.pt --epochs 12
 	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 6 \
 		--lr 1e-3 --init models/ssd_vgg_stage1.pt
+
+# Rebuild the shipped navigation networks from the shipped detector: the training
+# manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on
+# 2 cores), then the proposed network and the classification baseline (ResNet-18
+# at a 96x168 internal size, 120 views per target; see models/README.md)
+NAV_TRAIN := --manifold data/manifold --samples-per-target 120 --internal-size 96x168 \
+	--val-seeds 3 --batch-size 32
+nav-models: $(STAMP)
+	$(BIN)/vantage manifold build --config configs/manifold/train.yaml --out data/manifold
+	$(BIN)/vantage train nav --model proposed $(NAV_TRAIN) --epochs 6 --patience 3
+	$(BIN)/vantage train nav --model classification $(NAV_TRAIN) --epochs 4 --patience 2
+
+# The paper's Table I in teleport mode on the evaluation worlds (~5 min)
+table1: $(STAMP)
+	$(BIN)/vantage eval --mode teleport --episodes 100 --out out/eval
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

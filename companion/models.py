@@ -10,8 +10,8 @@ from .link import CompanionError
 DETECTOR_FILE = "ssd_vgg.pt"
 NAV_FILES = {"proposed": "nav_proposed.pt", "classification": "nav_classification.pt"}
 MAKE_DETECTOR = "make models  (vantage data detection, then vantage train detector)"
-MAKE_NAV = ("vantage manifold build --checkpoint models/ssd_vgg.pt, then "
-            "vantage train nav --model {model}")
+MAKE_NAV = ("make nav-models  (vantage manifold build --config configs/manifold/train.yaml, "
+            "then vantage train nav --model {model})")
 
 
 class ModelMissing(CompanionError):

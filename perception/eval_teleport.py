@@ -85,7 +85,8 @@ def spawns(cfg: TeleportEvalConfig, detector, progress=None) -> list[dict]:
     return out
 
 
-def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list) -> list[Episode]:
+def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list, details=None,
+                 progress=None) -> list[Episode]:
     from flightsim.world import World
 
     eps = []
@@ -96,15 +97,28 @@ def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list) -> list[
                 image, c0 = confidence_at(world, t, detector, s["angle_rad"], s["radius_m"],
                                           cfg.altitude_m)
                 rot, trans = policy.propose(image)
-                best = c0
+                best, best_at = c0, "start"
                 pts = trajectory(s["angle_rad"], s["radius_m"], rot, trans,
                                  min_radius_m=cfg.min_radius_m)
-                for a, r in pts:
+                for name, (a, r) in zip(("a1", "a2", "a3", "a4", "end"), pts, strict=True):
                     _, c = confidence_at(world, t, detector, a, r, cfg.altitude_m)
-                    best = max(best, c)
+                    if c > best:
+                        best, best_at = c, name
                 path = abs(s["radius_m"] * rot) + abs(pts[-1][1] - s["radius_m"])
                 eps.append(Episode(initial=c0, final=best, path_m=path))
+                if details is not None:
+                    details.append({"rotation_rad": float(rot), "translation_m": float(trans),
+                                    "best_at": best_at})
+                if progress is not None:
+                    progress.update(1)
     return eps
+
+
+def _default_nav_ref() -> str | None:
+    """The random policy draws over the proposed network's label range; without
+    that network in the run, it reads the range from the shipped one if present."""
+    p = Path("models/nav_proposed.pt")
+    return str(p) if p.exists() else None
 
 
 def build_policy(name: str, path: str | None, seed: int):
@@ -115,7 +129,7 @@ def build_policy(name: str, path: str | None, seed: int):
     if name == "static":
         return StaticPolicy()
     if name == "random":
-        if path:
+        if path and Path(path).exists():
             import torch
 
             blob = torch.load(path, map_location="cpu", weights_only=True)
@@ -133,41 +147,96 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
 
     from .detection import create
 
+    random_ref = cfg.policies.get("proposed") or _default_nav_ref()
+    # every policy is built (its checkpoint checked) before the detector and the first render
+    policies = {name: build_policy(name, path if name != "random" else random_ref, cfg.seed)
+                for name, path in cfg.policies.items()}
     detector = detector or create("ssd-vgg", checkpoint=cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
     spawn_list = spawns(cfg, detector, bar)
     bar.close()
     table = {}
     episodes = {}
-    random_ref = cfg.policies.get("proposed")
-    for name, path in cfg.policies.items():
-        policy = build_policy(name, path if name != "random" else random_ref, cfg.seed)
-        eps = run_episodes(cfg, detector, policy, spawn_list)
-        episodes[name] = [asdict(e) for e in eps]
+    for name, policy in policies.items():
+        details: list[dict] = []
+        bar = tqdm(total=len(spawn_list), desc=name, disable=not progress)
+        eps = run_episodes(cfg, detector, policy, spawn_list, details, bar)
+        bar.close()
+        episodes[name] = [{**asdict(e), **d} for e, d in zip(eps, details, strict=True)]
         table[name] = summarize(eps, cfg.p_thres, cfg.seed)
     out = Path(out)
     result = {"mode": "teleport", "config": cfg.model_dump(mode="json"), "table": table,
-              "command": command or " ".join(sys.argv), "spawns": spawn_list,
-              "episodes": episodes}
+              "paper_table": PAPER_TABLE_I, "command": command or " ".join(sys.argv),
+              "spawns": spawn_list, "episodes": episodes}
     write_text_atomic(out / "teleport.json", json.dumps(result, indent=2))
     write_text_atomic(out / "teleport.md", markdown_table(table, "teleport"))
+    write_text_atomic(out / "teleport_episodes.csv", episodes_csv(spawn_list, episodes))
     plot_success_vs_initial(episodes, out / "teleport_success_vs_initial.png")
+    plot_table(table, out / "teleport_table.png")
     return result
+
+
+#: the paper's Table I (success rate, improvement rate), for the side-by-side
+PAPER_TABLE_I = {"static": (0.0, 0.0), "random": (0.22, 0.606),
+                 "classification": (0.51, 0.668), "proposed": (0.67, 0.704)}
+
+
+def episodes_csv(spawn_list: list[dict], episodes: dict) -> str:
+    cols = ["policy", "episode", "world_seed", "target", "angle_rad", "radius_m", "initial",
+            "final", "best_at", "rotation_rad", "translation_m", "path_m"]
+    lines = [",".join(cols)]
+    for name, eps in episodes.items():
+        for k, (sp, e) in enumerate(zip(spawn_list, eps, strict=True)):
+            row = {"policy": name, "episode": k, **sp, **e}
+            lines.append(",".join(f"{row[c]:.6g}" if isinstance(row[c], float) else str(row[c])
+                                  for c in cols))
+    return "\n".join(lines) + "\n"
 
 
 def markdown_table(table: dict, mode: str) -> str:
     lines = [f"### Table I ({mode}, {next(iter(table.values()))['episodes']} episodes per "
              "method)", "",
-             "| method | success rate | improvement rate | ≥ p_thres | mean path (m) |",
-             "|---|---|---|---|---|"]
+             "| method | success rate (95 % CI) | improvement rate (95 % CI) | ending ≥ p_thres "
+             "| mean path (m) | paper: success / improvement |",
+             "|---|---|---|---|---|---|"]
     for name, r in table.items():
         lo, hi = r["success_rate_ci95"]
         ilo, ihi = r["improvement_rate_ci95"]
+        paper = PAPER_TABLE_I.get(name)
+        ref = f"{100 * paper[0]:.0f} % / {100 * paper[1]:.1f} %" if paper else "—"
         lines.append(f"| {name} | {100 * r['success_rate']:.0f} % ({100 * lo:.0f}–"
                      f"{100 * hi:.0f}) | {100 * r['improvement_rate']:.1f} % ({100 * ilo:.0f}–"
                      f"{100 * ihi:.0f}) | {100 * r['reached_p_thres']:.0f} % | "
-                     f"{r['mean_path_m']:.1f} |")
+                     f"{r['mean_path_m']:.1f} | {ref} |")
     return "\n".join(lines) + "\n"
+
+
+def plot_table(table: dict, path: Path) -> Path:
+    """Success rate per policy with its 95 % CI, beside the paper's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(table)
+    x = np.arange(len(names))
+    ours = np.array([table[n]["success_rate"] for n in names])
+    ci = np.array([table[n]["success_rate_ci95"] for n in names]).T
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.bar(x - 0.2, 100 * ours, 0.4, label="Vantage (teleport)",
+           yerr=100 * np.abs(ci - ours), capsize=4)
+    paper = [100 * PAPER_TABLE_I[n][0] if n in PAPER_TABLE_I else np.nan for n in names]
+    ax.bar(x + 0.2, paper, 0.4, label="paper, Table I", color="0.7")
+    ax.set_xticks(x, names)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
@@ -199,19 +268,46 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--mode", choices=["teleport"], default="teleport",
                         help="teleport: instant viewpoint changes (the flown mode is issue 8)")
-    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per policy")
+    parser.add_argument("--world-seed", type=int, nargs="+", default=None,
+                        help="evaluation world seeds (default 200..204)")
+    parser.add_argument("--policies", nargs="+", default=None,
+                        choices=["static", "random", "classification", "proposed"],
+                        help="which policies (default all four)")
+    parser.add_argument("--models", default="models",
+                        help="folder with nav_proposed.pt and nav_classification.pt")
+    parser.add_argument("--checkpoint", default=None, help="detector checkpoint")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="p_thres: trigger below it, report the share ending at/above it")
     parser.add_argument("--out", default="out/eval")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="spawns and random policy")
+    parser.add_argument("--json", action="store_true",
+                        help="print the table as one JSON object on the last line")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping
 
-        cfg = validate_mapping(TeleportEvalConfig, {"episodes": args.episodes,
-                                                    "seed": args.seed}, "command line")
+        over: dict = {"episodes": args.episodes, "seed": args.seed}
+        if args.world_seed:
+            over["seeds"] = args.world_seed
+        if args.threshold is not None:
+            over["p_thres"] = args.threshold
+        if args.checkpoint:
+            over["checkpoint"] = args.checkpoint
+        models = Path(args.models)
+        names = args.policies or ["static", "random", "classification", "proposed"]
+        over["policies"] = {n: (str(models / f"nav_{n}.pt")
+                                if n in ("classification", "proposed") else None)
+                            for n in names}
+        cfg = validate_mapping(TeleportEvalConfig, over, "command line")
         result = evaluate(cfg, args.out, progress=not args.no_progress,
                           command="vantage " + " ".join(sys.argv[1:]))
         print(markdown_table(result["table"], "teleport"))
+        print(f"written: {Path(args.out) / 'teleport.json'}, teleport.md, "
+              f"teleport_episodes.csv, teleport_table.png, teleport_success_vs_initial.png")
+        if args.json:
+            print(json.dumps({"mode": "teleport", "table": result["table"]}))
         return 0
 
     return run

@@ -74,15 +74,18 @@ def visible_box(segmentation: np.ndarray, body_id: int):
     return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1), int(mask.sum())
 
 
-def target_manifold(world, target, detector, cfg: ManifoldConfig, progress=None) -> dict:
-    """Confidence (and visible pixels) over the grid for one target."""
+def target_manifold(world, target, detector, cfg: ManifoldConfig, progress=None,
+                    angle_indices=None) -> dict:
+    """Confidence (and visible pixels) over the grid for one target; only the
+    rows ``angle_indices`` when given (a worker's share), the rest left 0."""
     grid = cfg.grid
     conf = np.zeros((grid.n_angles, grid.n_radii), np.float32)
     pixels = np.zeros((grid.n_angles, grid.n_radii), np.int32)
-    for a, ang in enumerate(grid.angles_rad):
+    angles = grid.angles_rad
+    for a in (range(grid.n_angles) if angle_indices is None else angle_indices):
         for r, rad in enumerate(grid.radii_m):
-            shot = world.render(viewpoint_pose(target.center_ned_m, ang, rad, cfg.altitude_m),
-                                ground_truth=False)
+            shot = world.render(viewpoint_pose(target.center_ned_m, angles[a], rad,
+                                               cfg.altitude_m), ground_truth=False)
             box, n = visible_box(shot.segmentation, target.body_id)
             pixels[a, r] = n
             if box is not None:
@@ -93,11 +96,64 @@ def target_manifold(world, target, detector, cfg: ManifoldConfig, progress=None)
     return {"confidence": conf, "visible_pixels": pixels}
 
 
-def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
-          command: str | None = None, detector=None) -> dict:
-    from tqdm import tqdm
+# ------------------------------------------------------------ parallel workers
+# Each worker process holds one detector (1 torch thread) and one open world;
+# a task is (world seed, target index, angle rows) and returns those rows.
 
+_WORKER: dict = {}
+
+
+def _worker_init(cfg_json: dict) -> None:
+    import torch
+
+    from .detection import create
+
+    cfg = ManifoldConfig(**cfg_json)
+    kwargs = {"threads": 1} if cfg.detector == "ssd-vgg" else {}
+    detector = create(cfg.detector, checkpoint=cfg.checkpoint, **kwargs)
+    torch.set_num_threads(1)  # after the detector, which sets its own default
+    _WORKER.update(cfg=cfg, detector=detector, world=None, seed=None)
+
+
+def _worker_rows(seed: int, target_index: int, angle_indices: list[int]):
     from flightsim.world import World
+
+    w = _WORKER
+    if w["seed"] != seed:
+        if w["world"] is not None:
+            w["world"].close()
+        w["world"], w["seed"] = World.load(w["cfg"].world, seed=seed), seed
+    t = w["world"].targets[target_index]
+    m = target_manifold(w["world"], t, w["detector"], w["cfg"], angle_indices=angle_indices)
+    return angle_indices, m["confidence"][angle_indices], m["visible_pixels"][angle_indices]
+
+
+def _save_target(path: Path, m: dict, grid: ViewpointGrid, cfg: ManifoldConfig, seed: int,
+                 target) -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf, confidence=m["confidence"], visible_pixels=m["visible_pixels"],
+        angles_rad=grid.angles_rad, radii_m=grid.radii_m, altitude_m=cfg.altitude_m,
+        world_seed=seed, target_id=target.target_id, cls=target.cls,
+        center_ned_m=np.asarray(target.center_ned_m))
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def _world_targets(cfg: ManifoldConfig, seed: int) -> list:
+    from flightsim.world import World
+
+    with World.load(cfg.world, seed=seed) as world:
+        return [(i, t) for i, t in enumerate(world.targets[:cfg.max_targets_per_world])]
+
+
+def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
+          command: str | None = None, detector=None, workers: int = 1) -> dict:
+    """Build (or resume) the manifold in ``out``. ``workers > 1`` renders and
+    detects in that many processes (1 torch thread each), splitting every
+    target's angles among them; a passed-in ``detector`` runs in this process."""
+    import time
+
+    from tqdm import tqdm
 
     from .detection import create
 
@@ -110,37 +166,75 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
                              "use another folder or the same config to resume")
     else:
         write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
-    if detector is None:
-        detector = create(cfg.detector, checkpoint=cfg.checkpoint)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     grid = cfg.grid
     per_target = grid.n_angles * grid.n_radii
-    files = []
-    for seed in cfg.seeds:
-        with World.load(cfg.world, seed=seed) as world:
-            targets = world.targets[:cfg.max_targets_per_world]
-            bar = tqdm(total=per_target * len(targets), desc=f"manifold {cfg.world}/{seed}",
-                       unit="view", disable=not progress)
-            for t in targets:
-                path = out / "targets" / f"w{seed}_t{t.target_id}.npz"
-                files.append(path)
-                if path.exists():
-                    bar.update(per_target)
-                    continue
-                m = target_manifold(world, t, detector, cfg, bar)
-                buf = io.BytesIO()
-                np.savez_compressed(
-                    buf, confidence=m["confidence"], visible_pixels=m["visible_pixels"],
-                    angles_rad=grid.angles_rad, radii_m=grid.radii_m,
-                    altitude_m=cfg.altitude_m, world_seed=seed, target_id=t.target_id,
-                    cls=t.cls, center_ned_m=np.asarray(t.center_ned_m))
-                write_bytes_atomic(path, buf.getvalue())
-            bar.close()
+    jobs = [(seed, i, t, out / "targets" / f"w{seed}_t{t.target_id}.npz")
+            for seed in cfg.seeds for i, t in _world_targets(cfg, seed)]
+    todo = [j for j in jobs if not j[3].exists()]
+    bar = tqdm(total=per_target * len(jobs), initial=per_target * (len(jobs) - len(todo)),
+               desc=f"manifold {cfg.world}", unit="view", disable=not progress)
+    t0 = time.perf_counter()
+    if detector is not None or workers == 1:
+        from flightsim.world import World
+
+        detector = detector or create(cfg.detector, checkpoint=cfg.checkpoint)
+        for seed in sorted({j[0] for j in todo}):
+            with World.load(cfg.world, seed=seed) as world:
+                for _, i, t, path in (j for j in todo if j[0] == seed):
+                    m = target_manifold(world, world.targets[i], detector, cfg, bar)
+                    _save_target(path, m, grid, cfg, seed, t)
+    else:
+        _build_parallel(cfg, cfg_json, grid, todo, workers, bar)
+    bar.close()
+    built = len(todo) * per_target
+    wall = time.perf_counter() - t0
+    meta = getattr(detector, "meta", None) or _checkpoint_meta(cfg.checkpoint)
     summary = {"kind": "vantage confidence manifold", "config": cfg_json,
                "command": command or " ".join(sys.argv),
-               "detector_meta": getattr(detector, "meta", {}).get("metrics"),
-               "targets": [p.name for p in files]}
+               "detector_meta": (meta or {}).get("metrics"),
+               "targets": [j[3].name for j in jobs],
+               "last_run": {"viewpoints": built, "wall_s": round(wall, 1), "workers": workers,
+                            "viewpoints_per_s": round(built / wall, 1) if built else None}}
     write_text_atomic(out / "manifold.json", json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def _checkpoint_meta(checkpoint: str) -> dict | None:
+    side = Path(checkpoint).with_suffix(".json")
+    return json.loads(side.read_text()) if side.exists() else None
+
+
+def _build_parallel(cfg, cfg_json, grid, todo, workers, bar) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # angle rows in interleaved shares, so every share sees the same mix of views
+    shares = [list(range(k, grid.n_angles, 2 * workers)) for k in range(2 * workers)]
+    shares = [s for s in shares if s]
+    pending: dict[int, dict] = {}
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init, initargs=(cfg_json,)) as pool:
+        futs = {}
+        for n, (seed, i, _, _) in enumerate(todo):
+            pending[n] = {"confidence": np.zeros((grid.n_angles, grid.n_radii), np.float32),
+                          "visible_pixels": np.zeros((grid.n_angles, grid.n_radii), np.int32),
+                          "left": len(shares)}
+            for s in shares:
+                futs[pool.submit(_worker_rows, seed, i, s)] = n
+        for fut in as_completed(futs):
+            n = futs[fut]
+            rows, conf, pix = fut.result()
+            p = pending[n]
+            p["confidence"][rows] = conf
+            p["visible_pixels"][rows] = pix
+            p["left"] -= 1
+            bar.update(len(rows) * grid.n_radii)
+            if p["left"] == 0:
+                seed, _, t, path = todo[n]
+                _save_target(path, p, grid, cfg, seed, t)
+                del pending[n]
 
 
 def load_target(path: str | Path) -> dict:
@@ -218,6 +312,8 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--out", default="data/manifold", help="manifold folder")
     parser.add_argument("--config", default=None, help="YAML ManifoldConfig")
     parser.add_argument("--checkpoint", default=None, help="detector checkpoint")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="processes rendering and detecting (default 2: one per core)")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
@@ -228,7 +324,7 @@ def setup(parser: argparse.ArgumentParser):
                else validate_mapping(ManifoldConfig, over, "command line"))
         out = Path(args.out)
         if args.action == "build":
-            build(cfg, out, progress=not args.no_progress,
+            build(cfg, out, progress=not args.no_progress, workers=args.workers,
                   command="vantage " + " ".join(sys.argv[1:]))
         files = sorted((out / "targets").glob("*.npz"))
         if not files:

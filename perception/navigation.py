@@ -30,26 +30,50 @@ IMAGE_MEAN = (0.485, 0.456, 0.406)
 IMAGE_STD = (0.229, 0.224, 0.225)
 
 
-class ProposalNet(nn.Module):
+class _ResNet18(nn.Module):
+    """torchvision ResNet-18 from scratch, taking the camera's 420×240 image.
+
+    ``internal_hw`` (optional): the network resizes its input to this size
+    first (bilinear, antialiased) — the paper's interface at a quarter of the
+    convolutions' cost. Saved in the checkpoint's metadata."""
+
+    def __init__(self, n_out: int, internal_hw: tuple[int, int] | None = None):
+        super().__init__()
+        self.internal_hw = tuple(internal_hw) if internal_hw else None
+        self.body = resnet18(weights=None, num_classes=n_out)
+
+    def prepare(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised full-size batch → the body's input size."""
+        if self.internal_hw is None or tuple(x.shape[-2:]) == self.internal_hw:
+            return x
+        return nn.functional.interpolate(x, size=self.internal_hw, mode="bilinear",
+                                         antialias=True, align_corners=False)
+
+
+class ProposalNet(_ResNet18):
     """ResNet-18 → 2 sigmoid outputs (normalised rotation, translation)."""
 
-    def __init__(self):
-        super().__init__()
-        self.body = resnet18(weights=None, num_classes=2)
+    def __init__(self, internal_hw: tuple[int, int] | None = None):
+        super().__init__(2, internal_hw)
+
+    def head(self, logits: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(logits)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.body(x))
+        return torch.sigmoid(self.body(self.prepare(x)))
 
 
-class MoveClassifier(nn.Module):
+class MoveClassifier(_ResNet18):
     """ResNet-18 → logits over the nine discrete moves of :class:`DiscreteMoves`."""
 
-    def __init__(self, n_moves: int = 9):
-        super().__init__()
-        self.body = resnet18(weights=None, num_classes=n_moves)
+    def __init__(self, n_moves: int = 9, internal_hw: tuple[int, int] | None = None):
+        super().__init__(n_moves, internal_hw)
+
+    def head(self, logits: torch.Tensor) -> torch.Tensor:
+        return logits
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.body(x)
+        return self.body(self.prepare(x))
 
 
 @dataclass(frozen=True)

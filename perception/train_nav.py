@@ -50,17 +50,26 @@ class NavTrainConfig(StrictModel):
     lr: float = Field(1e-3, gt=0)
     patience: int = Field(4, ge=1)
     flip: bool = True
+    #: photometric jitter (gain and offset on the normalised image), 0 = off
+    jitter: float = Field(0.2, ge=0, le=1)
     seed: int = 0
     max_samples_per_target: int | None = Field(None, ge=1)
+    #: train only on the viewpoints where the pipeline triggers (target visible,
+    #: confidence below the threshold): the only images the network is shown
+    below_threshold_only: bool = True
     image_hw: tuple[int, int] = (240, 420)
+    #: the size the network resizes its 420×240 input to (None = full size)
+    internal_hw: tuple[int, int] | None = (120, 210)
     threads: int = Field(2, ge=1)
-
+    #: keep the rendered views in ``<manifold>/cache`` for the next run
+    cache: bool = True
 
 class ManifoldSamples:
     """(world seed, target center, angle, radius, rotation label, translation label)."""
 
     def __init__(self, folder: str | Path, threshold: float,
-                 max_per_target: int | None = None, seed: int = 0):
+                 max_per_target: int | None = None, seed: int = 0,
+                 below_threshold_only: bool = False):
         folder = Path(folder)
         cfg = json.loads((folder / "config.json").read_text())
         self.world = cfg["world"]
@@ -76,8 +85,10 @@ class ManifoldSamples:
             grid = ViewpointGrid(len(ang), len(rad), float(rad[0]), float(rad[-1]))
             self.grid = grid
             lab = labels(m["confidence"], grid, threshold)
+            conf = m["confidence"]
             cells = [(a, r) for a in range(len(ang)) for r in range(len(rad))
-                     if m["visible_pixels"][a, r] > 0]
+                     if m["visible_pixels"][a, r] > 0
+                     and not (below_threshold_only and conf[a, r] >= threshold)]
             if max_per_target and len(cells) > max_per_target:
                 cells = [cells[i] for i in rng.choice(len(cells), max_per_target,
                                                       replace=False)]
@@ -122,13 +133,60 @@ def _targets(rows, cfg: NavTrainConfig, normalizer, moves, flip_mask):
     return torch.from_numpy(moves.quantise(rot, trans))
 
 
+def _cache_images(rows, renderer, net, desc: str, progress: bool,
+                  cache_dir: Path | None = None) -> torch.Tensor:
+    """Render every sample once and keep it at the network's input size (fp16):
+    training then costs only the network, and every epoch sees the same pixels.
+    With ``cache_dir``, the tensor is also kept on disk, keyed by the samples'
+    viewpoints and the input size, so the next training run (the other model,
+    a resume) does not render again."""
+    import hashlib
+
+    from tqdm import tqdm
+
+    path = None
+    if cache_dir is not None:
+        key = hashlib.sha256(json.dumps([[r[0], list(r[1]), r[2], r[3]] for r in rows] +
+                                        [list(net.internal_hw or ())]).encode()).hexdigest()
+        path = Path(cache_dir) / f"views_{key[:16]}.pt"
+        if path.exists():
+            try:
+                x = torch.load(path, map_location="cpu", weights_only=True)
+                if len(x) == len(rows):
+                    return x
+            except Exception:  # a damaged cache is rebuilt, never trusted
+                pass
+    out = []
+    for s in tqdm(range(0, len(rows), 32), desc=desc, disable=not progress):
+        ims = [renderer.image(r[0], r[1], r[2], r[3]) for r in rows[s:s + 32]]
+        with torch.no_grad():
+            out.append(net.prepare(to_tensor(ims)).half())
+    x = torch.cat(out)
+    if path is not None:
+        buf = io.BytesIO()
+        torch.save(x, buf)
+        write_bytes_atomic(path, buf.getvalue())
+    return x
+
+
+def _state_path(out: Path) -> Path:
+    return out.with_name(out.name + ".state.pt")
+
+
 def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = None,
               renderer=None) -> dict:
+    """Train (or resume) one navigation network; returns its metadata.
+
+    The training state (weights, optimiser, epoch, best weights, RNG) is saved
+    atomically after every epoch next to the checkpoint (``<out>.state.pt``); a
+    rerun with the same config continues from it and deletes it when done."""
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    samples = ManifoldSamples(cfg.manifold, cfg.threshold, cfg.max_samples_per_target, cfg.seed)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    samples = ManifoldSamples(cfg.manifold, cfg.threshold, cfg.max_samples_per_target, cfg.seed,
+                              cfg.below_threshold_only)
     train_rows, val_rows = samples.split(cfg.val_seeds)
     if not train_rows or not val_rows:
         raise ValueError(f"split by world left {len(train_rows)} train and {len(val_rows)} val "
@@ -138,70 +196,103 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     normalizer = LabelNormalizer(max_rotation_rad=float(np.pi),
                                  max_translation_m=grid.max_radius_m - grid.min_radius_m)
     moves = DiscreteMoves()
-    net = ProposalNet() if cfg.model == "proposed" else MoveClassifier()
+    net = (ProposalNet(cfg.internal_hw) if cfg.model == "proposed"
+           else MoveClassifier(internal_hw=cfg.internal_hw))
     loss_fn = (torch.nn.functional.mse_loss if cfg.model == "proposed"
                else torch.nn.functional.cross_entropy)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     out = Path(cfg.out)
+    cfg_json = cfg.model_dump(mode="json")
+    best, best_state, bad, log, start = float("inf"), None, 0, [], 0
+    state_path = _state_path(out)
+    if state_path.exists():
+        try:
+            st = torch.load(state_path, map_location="cpu", weights_only=False)
+        except Exception as err:
+            raise ValueError(f"{state_path}: unreadable training state ({type(err).__name__}); "
+                             "delete it to start over") from None
+        if st.get("config") != cfg_json:
+            raise ValueError(f"{state_path}: a training state for a different config; "
+                             "delete it or train with the same config to resume")
+        net.load_state_dict(st["net"])
+        opt.load_state_dict(st["opt"])
+        best, best_state, bad, log, start = (st["best"], st["best_state"], st["bad"],
+                                             st["log"], st["epoch"])
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+    net.to(device)
 
-    def batch_images(rows, flips):
-        ims = []
-        for r, f in zip(rows, flips, strict=True):
-            im = renderer.image(r[0], r[1], r[2], r[3])
-            ims.append(np.ascontiguousarray(im[:, ::-1]) if f else im)
-        return to_tensor(ims)
-
-    # val images are fixed: render once (sorted by world to reuse the cache)
-    val_rows = sorted(val_rows, key=lambda r: r[0])
-    val_x = torch.cat([batch_images(val_rows[i:i + 32], [False] * len(val_rows[i:i + 32]))
-                       for i in range(0, len(val_rows), 32)])
-    val_y = _targets(val_rows, cfg, normalizer, moves, np.zeros(len(val_rows), bool))
-    best, best_state, bad, log = float("inf"), None, 0, []
+    # images are rendered once, sorted by world so the renderer loads each world once
     train_rows = sorted(train_rows, key=lambda r: r[0])
-    for epoch in range(cfg.epochs):
+    val_rows = sorted(val_rows, key=lambda r: r[0])
+    cache = Path(cfg.manifold) / "cache" if cfg.cache else None
+    train_x = _cache_images(train_rows, renderer, net, "render train views", progress, cache)
+    val_x = _cache_images(val_rows, renderer, net, "render val views", progress, cache)
+    val_y = _targets(val_rows, cfg, normalizer, moves, np.zeros(len(val_rows), bool))
+    rot = np.array([r[4] for r in train_rows])
+    trans = np.array([r[5] for r in train_rows])
+    stopped = bad >= cfg.patience
+    for epoch in range(start, cfg.epochs):
+        if stopped:
+            break
         net.train()
-        # shuffle within world blocks, so the renderer reloads each world once per epoch
-        order = []
-        for seed in sorted({r[0] for r in train_rows}):
-            idx = [i for i, r in enumerate(train_rows) if r[0] == seed]
-            rng.shuffle(idx)
-            order += idx
+        order = rng.permutation(len(train_rows))
         losses = []
-        steps = range(0, len(order), cfg.batch_size)
-        for s in tqdm(steps, desc=f"{cfg.model} epoch {epoch + 1}", disable=not progress):
-            rows = [train_rows[i] for i in order[s:s + cfg.batch_size]]
-            flips = (rng.uniform(size=len(rows)) < 0.5) if cfg.flip else np.zeros(len(rows),
-                                                                                  bool)
-            x = batch_images(rows, flips)
-            y = _targets(rows, cfg, normalizer, moves, flips)
-            loss = loss_fn(net(x), y)
+        for s in tqdm(range(0, len(order), cfg.batch_size), desc=f"{cfg.model} epoch {epoch + 1}",
+                      disable=not progress):
+            idx = order[s:s + cfg.batch_size]
+            n = len(idx)
+            flips = (rng.uniform(size=n) < 0.5) if cfg.flip else np.zeros(n, bool)
+            x = train_x[idx].float()
+            if flips.any():
+                x[flips] = torch.flip(x[flips], dims=[-1])
+            if cfg.jitter > 0:
+                gain = torch.from_numpy(rng.uniform(1 - cfg.jitter, 1 + cfg.jitter, (n, 1, 1, 1)))
+                offset = torch.from_numpy(rng.uniform(-cfg.jitter, cfg.jitter, (n, 3, 1, 1)))
+                x = x * gain.float() + offset.float()
+            r = np.where(flips, -rot[idx], rot[idx])
+            y = (torch.from_numpy(normalizer.encode(r, trans[idx])).float()
+                 if cfg.model == "proposed" else torch.from_numpy(moves.quantise(r, trans[idx])))
+            loss = loss_fn(net.head(net.body(x.to(device))), y.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             losses.append(loss.item())
         net.eval()
         with torch.inference_mode():
-            val_loss = float(np.mean([loss_fn(net(val_x[i:i + 32]), val_y[i:i + 32]).item()
-                                      for i in range(0, len(val_x), 32)]))
+            val_loss = float(np.mean([
+                loss_fn(net.head(net.body(val_x[i:i + 64].float().to(device))),
+                        val_y[i:i + 64].to(device)).item() for i in range(0, len(val_x), 64)]))
         log.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
                     "val_loss": val_loss})
         if val_loss < best:
             best, bad = val_loss, 0
-            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
         else:
             bad += 1
-            if bad >= cfg.patience:
-                break
+            stopped = bad >= cfg.patience
+        buf = io.BytesIO()
+        torch.save({"config": cfg_json, "net": net.state_dict(), "opt": opt.state_dict(),
+                    "best": best, "best_state": best_state, "bad": bad, "log": log,
+                    "epoch": epoch + 1, "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state()}, buf)
+        write_bytes_atomic(state_path, buf.getvalue())
+        write_text_atomic(out.with_suffix(".log.csv"), "epoch,train_loss,val_loss\n" + "".join(
+            f"{e['epoch']},{e['train_loss']:.6f},{e['val_loss']:.6f}\n" for e in log))
     net.load_state_dict(best_state)
     meta = {"format": NAV_FORMAT, "model": cfg.model, "threshold": cfg.threshold,
             "grid": grid.to_dict(), "normalizer": normalizer.to_dict(),
-            "moves": moves.to_dict(), "log": log, "best_val_loss": best,
+            "moves": moves.to_dict(), "internal_hw": cfg.internal_hw,
+            "input_hw": list(cfg.image_hw), "log": log, "best_val_loss": best,
             "n_train": len(train_rows), "n_val": len(val_rows),
-            "config": cfg.model_dump(mode="json"), "command": command or " ".join(sys.argv)}
-    save_nav(out, net, meta)
+            "train_worlds": sorted({r[0] for r in train_rows}),
+            "val_worlds": sorted({r[0] for r in val_rows}),
+            "config": cfg_json, "command": command or " ".join(sys.argv)}
+    save_nav(out, net.cpu(), meta)
     write_text_atomic(out.with_suffix(".json"), json.dumps(
         {k: v for k, v in meta.items() if k != "format"}, indent=2))
+    state_path.unlink(missing_ok=True)
     return meta
 
 
@@ -226,35 +317,55 @@ def load_policy(path: str | Path, device: str = "cpu"):
     if not isinstance(blob, dict) or blob.get("format") != NAV_FORMAT:
         raise DetectorError(f"{path}: not a navigation checkpoint (expected {NAV_FORMAT})")
     state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+    hw = blob.get("internal_hw")
     if blob["model"] == "proposed":
-        net = ProposalNet()
+        net = ProposalNet(hw)
         net.load_state_dict(state)
         return ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
-    net = MoveClassifier()
+    net = MoveClassifier(internal_hw=hw)
     net.load_state_dict(state)
     return ClassificationPolicy(net, DiscreteMoves(**blob["moves"]), device)
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--manifold", default="data/manifold")
+    parser.add_argument("--manifold", default="data/manifold", help="manifold folder")
     parser.add_argument("--model", choices=["proposed", "classification"], default="proposed")
-    parser.add_argument("--out", default=None)
+    parser.add_argument("--out", default=None, help="checkpoint (default models/nav_MODEL.pt)")
     parser.add_argument("--threshold", type=float, default=0.9,
-                        choices=[0.7, 0.8, 0.9, 0.95, 0.98])
+                        choices=[0.7, 0.8, 0.9, 0.95, 0.98], help="label threshold")
     parser.add_argument("--epochs", type=int, default=20)
-    parser.add_argument("--val-seeds", type=int, nargs="+", default=[3])
+    parser.add_argument("--patience", type=int, default=4, help="early stopping, in epochs")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--samples-per-target", type=int, default=None,
+                        help="subsample each target's viewpoints to this many (seeded)")
+    parser.add_argument("--internal-size", default="120x210", metavar="HxW",
+                        help="size the network resizes its 240x420 input to; 'full' for none")
+    parser.add_argument("--val-seeds", type=int, nargs="+", default=[3],
+                        help="manifold worlds held out for early stopping")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping
 
+        if args.internal_size == "full":
+            hw = None
+        else:
+            try:
+                hw = tuple(int(v) for v in args.internal_size.lower().split("x"))
+                assert len(hw) == 2 and min(hw) >= 32
+            except (ValueError, AssertionError):
+                raise ValueError(f"--internal-size must be HxW (each >= 32) or 'full', "
+                                 f"got {args.internal_size!r}") from None
         cfg = validate_mapping(NavTrainConfig, {
             "manifold": args.manifold, "model": args.model,
             "out": args.out or f"models/nav_{args.model}.pt", "threshold": args.threshold,
-            "epochs": args.epochs, "val_seeds": args.val_seeds}, "command line")
+            "epochs": args.epochs, "patience": args.patience, "batch_size": args.batch_size,
+            "max_samples_per_target": args.samples_per_target, "internal_hw": hw,
+            "val_seeds": args.val_seeds}, "command line")
         meta = train_nav(cfg, progress=not args.no_progress,
                          command="vantage " + " ".join(sys.argv[1:]))
-        print(json.dumps({"best_val_loss": meta["best_val_loss"], "epochs": len(meta["log"])}))
+        print(json.dumps({"best_val_loss": meta["best_val_loss"], "epochs": len(meta["log"]),
+                          "n_train": meta["n_train"], "n_val": meta["n_val"]}))
         return 0
 
     return run

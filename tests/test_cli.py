@@ -50,3 +50,44 @@ def test_fly_journey_lands_and_writes_plot_and_telemetry(tmp_path):
     lines = Path(summary["telemetry"]).read_text().splitlines()
     assert lines[0].startswith("t_s,phase,n_m") and len(lines) > 100
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temp files
+
+
+def test_bench_all_writes_json_and_markdown_and_reports_failures(tmp_path, monkeypatch):
+    import json
+    import sys
+    import types
+
+    from vantage import bench
+
+    mod = types.ModuleType("fake_benches")
+    mod.ok = lambda: {"bench": "ok", "fps": 61.5, "latency_ms": {"p50": 16.2, "p95": 20.0}}
+
+    def broken():
+        raise RuntimeError("no checkpoint")
+
+    mod.broken = broken
+    monkeypatch.setitem(sys.modules, "fake_benches", mod)
+    monkeypatch.setattr(bench, "BENCHES", {"detector": ("ok", "fake_benches:ok"),
+                                           "nav": ("broken", "fake_benches:broken")})
+    combined = bench.run_all(out_dir=str(tmp_path), progress=lambda m: None)
+    on_disk = json.loads((tmp_path / "results.json").read_text())
+    assert on_disk["results"].keys() == {"detector", "nav"} == combined["results"].keys()
+    assert on_disk["results"]["detector"]["fps"] == 61.5
+    assert "RuntimeError: no checkpoint" in on_disk["results"]["nav"]["error"]
+    assert "cores" in on_disk["machine"] and on_disk["date"]
+    md = (tmp_path / "results.md").read_text()
+    assert "| detector | fps 61.5, latency_ms.p50 16.2, latency_ms.p95 20.0 |" in md
+    assert "| nav | **failed**: RuntimeError: no checkpoint |" in md
+
+
+def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path):
+    r = vantage("eval", "--mode", "teleport", "--policies", "static", "proposed",
+                "--models", str(tmp_path), "--episodes", "2", "--out", str(tmp_path / "e"))
+    assert r.returncode == 2, r.stderr
+    assert "nav_proposed.pt" in r.stderr and "vantage train nav --model proposed" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "e").exists()
+
+
+def test_train_nav_rejects_a_bad_internal_size():
+    r = vantage("train", "nav", "--internal-size", "12xfoo")
+    assert r.returncode == 2 and "--internal-size" in r.stderr and "Traceback" not in r.stderr

@@ -159,3 +159,79 @@ def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
     md = (tmp_path / "teleport.md").read_text()
     assert "| static | 0 %" in md and "| random |" in md
     assert (tmp_path / "teleport_success_vs_initial.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_parallel_build_matches_the_serial_one(tmp_path):
+    """Two worker processes (spawned, each with its own world and detector) fill
+    the same grid as one process does, and a rerun resumes without work."""
+    import torch
+    import yaml
+
+    from perception.detection import create
+    from perception.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
+
+    tiny = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "tiny.pt", build_model(tiny), tiny, {}, half=False)
+    world_file = tmp_path / "tiny.yaml"
+    world_file.write_text(yaml.safe_dump(
+        tiny_world_config([PERSON, WALL]).model_dump(mode="json")))
+    cfg = ManifoldConfig(world=str(world_file), seeds=(0,), n_angles=6, n_radii=2,
+                         min_radius_m=6.0, max_radius_m=12.0, altitude_m=2.0,
+                         checkpoint=str(ckpt))
+    par = build(cfg, tmp_path / "par", progress=False, workers=2)
+    assert par["last_run"]["viewpoints"] == 12 and par["last_run"]["workers"] == 2
+    ser = build(cfg, tmp_path / "ser", progress=False,
+                detector=create("ssd-vgg", checkpoint=str(ckpt)))
+    a = load_target(tmp_path / "par" / "targets" / "w0_t0.npz")
+    b = load_target(tmp_path / "ser" / "targets" / "w0_t0.npz")
+    assert np.array_equal(a["visible_pixels"], b["visible_pixels"])
+    pix = a["visible_pixels"]
+    assert np.all(pix[0] > 0) and np.all(pix[3] == 0)  # the wall hides the south (bearing pi)
+    np.testing.assert_allclose(a["confidence"], b["confidence"], atol=1e-4)
+    again = build(cfg, tmp_path / "par", progress=False, workers=2)
+    assert again["last_run"]["viewpoints"] == 0 and ser["targets"] == again["targets"]
+
+
+@pytest.mark.slow
+def test_nav_training_resumes_after_an_interruption(tmp_path, monkeypatch):
+    import perception.train_nav as tn
+
+    cfg = ManifoldConfig(seeds=(0, 1), n_angles=6, n_radii=2, min_radius_m=6.0,
+                         max_radius_m=12.0, altitude_m=2.0)
+    _fake_manifold(tmp_path / "m", (0, 1), cfg)
+    world = World(tiny_world_config([PERSON, WALL]), seed=0)
+    renders = []
+
+    class TinyRenderer:
+        def image(self, seed, center, angle, radius):
+            renders.append(1)
+            return world.render(viewpoint_pose(center, angle, radius, 2.0),
+                                ground_truth=False).image
+
+    nav_cfg = tn.NavTrainConfig(manifold=str(tmp_path / "m"), out=str(tmp_path / "p.pt"),
+                                val_seeds=(1,), epochs=3, batch_size=4, patience=10,
+                                max_samples_per_target=4, internal_hw=(48, 84))
+    real_log = tn.write_text_atomic
+
+    def killed_after_first_epoch(path, text):
+        raise KeyboardInterrupt  # the session ends right after epoch 1's state was saved
+
+    monkeypatch.setattr(tn, "write_text_atomic", killed_after_first_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        tn.train_nav(nav_cfg, progress=False, renderer=TinyRenderer())
+    state = tmp_path / "p.pt.state.pt"
+    assert state.exists() and not (tmp_path / "p.pt").exists()
+    first_renders = len(renders)
+    monkeypatch.setattr(tn, "write_text_atomic", real_log)
+    with pytest.raises(ValueError, match="different config"):
+        tn.train_nav(nav_cfg.model_copy(update={"lr": 1e-4}), progress=False,
+                     renderer=TinyRenderer())
+    meta = tn.train_nav(nav_cfg, progress=False, renderer=TinyRenderer())
+    world.close()
+    assert [e["epoch"] for e in meta["log"]] == [1, 2, 3]  # epoch 1 not trained again
+    assert len(renders) == first_renders  # views came from the cache
+    assert not state.exists() and meta["internal_hw"] == (48, 84)
+    r, t = tn.load_policy(tmp_path / "p.pt").propose(np.zeros((240, 420, 3), np.uint8))
+    assert abs(r) <= math.pi and abs(t) <= 6.0

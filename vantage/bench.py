@@ -1,7 +1,10 @@
 """``vantage bench NAME [--json]``: run one benchmark, print its numbers.
 
 With ``--json`` the last line of output is one JSON object. Benchmarks live in
-the package they measure; this table names them.
+the package they measure; this table names them. ``vantage bench all`` runs
+every one in turn (each with its defaults) and writes ``bench/results.json``
+and ``bench/results.md``; a bench that fails is reported with its error, never
+dropped, and makes the exit status 1.
 """
 
 from __future__ import annotations
@@ -16,22 +19,105 @@ BENCHES: dict[str, tuple[str, str]] = {
     "detector": ("shipped detector: fps, latency, mAP, ECE", "perception.bench:bench_detector"),
     "camera": ("world render fps, SITL + 30 Hz camera real-time factor, frame latency",
                "flightsim.bench_camera:bench_camera"),
+    "nav": ("navigation network latency (p50/p95), manifold build viewpoints/s",
+            "perception.bench_nav:bench_nav"),
     "e2e": ("companion vs vantage sim --world train: frame-to-setpoint latency, detector "
             "rate, peak RSS", "companion.bench:bench_e2e"),
 }
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("name", choices=sorted(BENCHES), help="which benchmark")
+    parser.add_argument("name", choices=sorted(BENCHES) + ["all"],
+                        help="which benchmark; all: every one, into bench/results.{json,md}")
     parser.add_argument("--json", action="store_true", help="print one JSON object, last line")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds to fly")
     parser.add_argument("--repeats", type=int, default=None, help="best of N runs")
-    parser.add_argument("--checkpoint", default=None, help="model to measure (detector)")
-    parser.add_argument("--out", default=None, help="also write the JSON object to this file")
+    parser.add_argument("--checkpoint", default=None, help="model to measure (detector, nav)")
+    parser.add_argument("--out", default=None,
+                        help="also write the JSON object to this file (all: the folder)")
     return run
 
 
+def _load(name: str):
+    module_name, func = BENCHES[name][1].split(":")
+    return getattr(importlib.import_module(module_name), func)
+
+
+def run_all(names=None, out_dir: str = "bench", progress=print) -> dict:
+    """Every bench with its defaults; returns (and writes) the combined results."""
+    import datetime
+    import os
+    import platform
+    import time
+    import traceback
+
+    from vantage.artifacts import write_text_atomic
+
+    results = {}
+    for name in names or BENCHES:
+        progress(f"bench {name} ...")
+        t0 = time.perf_counter()
+        try:
+            results[name] = _load(name)()
+        except Exception as err:  # reported in the table, not dropped
+            results[name] = {"bench": name, "error": f"{type(err).__name__}: {err}",
+                             "traceback": traceback.format_exc(limit=3)}
+        results[name]["bench_wall_s"] = round(time.perf_counter() - t0, 1)
+    combined = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+                           f"{platform.processor() or platform.platform()}",
+                "python": platform.python_version(), "results": results}
+    write_text_atomic(os.path.join(out_dir, "results.json"), json.dumps(combined, indent=2) + "\n")
+    write_text_atomic(os.path.join(out_dir, "results.md"), markdown(combined))
+    return combined
+
+
+#: the figures each bench's table row shows (dotted paths into its result)
+HEADLINES = {
+    "sim": ["rtf", "raw_jsbsim_rtf", "ratio", "rtf_mavlink"],
+    "camera": ["render_fps", "rtf_camera", "frame_latency_ms.p50", "frame_latency_ms.p95"],
+    "detector": ["fps", "latency_ms.p50", "latency_ms.p95", "map50", "map", "ece_before",
+                 "ece_after"],
+    "nav": ["latency_ms.p50", "latency_ms.p95", "reference_full_size_ms.p50",
+            "manifold_viewpoints_per_s", "manifold_76x65_projected_s"],
+    "e2e": ["frame_to_setpoint_ms_p50", "frame_to_setpoint_ms_p95", "detector_hz",
+            "peak_rss_mb"],
+}
+
+
+def _dig(d: dict, path: str):
+    for part in path.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def markdown(combined: dict) -> str:
+    lines = [f"Measured {combined['date']} on {combined['machine']} (Python "
+             f"{combined['python']}), `vantage bench all`.", "",
+             "| bench | figures | wall (s) |", "|---|---|---|"]
+    for name, r in combined["results"].items():
+        if "error" in r:
+            figs = f"**failed**: {r['error']}"
+        else:
+            figs = ", ".join(f"{k} {_dig(r, k)}" for k in HEADLINES.get(name, [])
+                             if _dig(r, k) is not None)
+        lines.append(f"| {name} | {figs} | {r.get('bench_wall_s')} |")
+    return "\n".join(lines) + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.name == "all":
+        if any(v is not None for v in (args.seconds, args.repeats, args.checkpoint)):
+            raise ValueError("bench all runs every bench with its defaults; "
+                             "--seconds/--repeats/--checkpoint are for one bench")
+        combined = run_all(out_dir=args.out or "bench",
+                           progress=(lambda m: None) if args.json else print)
+        if not args.json:
+            print(markdown(combined))
+        print(json.dumps(combined))
+        return 1 if any("error" in r for r in combined["results"].values()) else 0
     _, target = BENCHES[args.name]
     module_name, func = target.split(":")
     bench = getattr(importlib.import_module(module_name), func)
