@@ -285,7 +285,14 @@ def plot_label_mapping(m: dict, path: str | Path, radius_index: int | None = Non
     r = radius_index if radius_index is not None else int(np.argmax((conf < threshold).sum(0)))
     row = conf[:, r]
     # a viewpoint below threshold whose label is a pure rotation, if any
-    cands = [a for a in range(len(ang)) if not lab.stay[a, r] and lab.translation_m[a, r] == 0]
+    # the example viewpoint: below threshold, its bar on the axis (no wrap past 0 / 2 pi),
+    # a real rotation, and of those the smallest radial leg (a slice shows rotation best)
+    cands = [a for a in range(len(ang)) if not lab.stay[a, r]
+             and abs(lab.rotation_rad[a, r]) > 1e-9
+             and 0.0 <= ang[a] + lab.rotation_rad[a, r] < 2 * math.pi]
+    if cands:
+        least = min(abs(lab.translation_m[a, r]) for a in cands)
+        cands = [a for a in cands if abs(lab.translation_m[a, r]) == least]
     a0 = cands[len(cands) // 2] if cands else int(np.argmin(row))
     fig, ax = plt.subplots(figsize=(8, 3.2))
     ax.plot(ang, row, "-o", ms=2, label=f"confidence at r = {rad[r]:.0f} m")

@@ -22,6 +22,7 @@ import argparse
 import io
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Literal
 
@@ -237,6 +238,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
         if stopped:
             break
         net.train()
+        t_epoch = time.perf_counter()
         order = rng.permutation(len(train_rows))
         losses = []
         for s in tqdm(range(0, len(order), cfg.batch_size), desc=f"{cfg.model} epoch {epoch + 1}",
@@ -265,7 +267,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
                 loss_fn(net.head(net.body(val_x[i:i + 64].float().to(device))),
                         val_y[i:i + 64].to(device)).item() for i in range(0, len(val_x), 64)]))
         log.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-                    "val_loss": val_loss})
+                    "val_loss": val_loss, "wall_s": round(time.perf_counter() - t_epoch, 1)})
         if val_loss < best:
             best, bad = val_loss, 0
             best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
@@ -278,8 +280,9 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
                     "epoch": epoch + 1, "rng": rng.bit_generator.state,
                     "torch_rng": torch.get_rng_state()}, buf)
         write_bytes_atomic(state_path, buf.getvalue())
-        write_text_atomic(out.with_suffix(".log.csv"), "epoch,train_loss,val_loss\n" + "".join(
-            f"{e['epoch']},{e['train_loss']:.6f},{e['val_loss']:.6f}\n" for e in log))
+        write_text_atomic(out.with_suffix(".log.csv"), "epoch,train_loss,val_loss,wall_s\n" +
+                          "".join(f"{e['epoch']},{e['train_loss']:.6f},{e['val_loss']:.6f},"
+                                  f"{e.get('wall_s', '')}\n" for e in log))
     net.load_state_dict(best_state)
     meta = {"format": NAV_FORMAT, "model": cfg.model, "threshold": cfg.threshold,
             "grid": grid.to_dict(), "normalizer": normalizer.to_dict(),
@@ -288,12 +291,22 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
             "n_train": len(train_rows), "n_val": len(val_rows),
             "train_worlds": sorted({r[0] for r in train_rows}),
             "val_worlds": sorted({r[0] for r in val_rows}),
+            "manifold": _manifold_provenance(cfg.manifold), "device": device,
             "config": cfg_json, "command": command or " ".join(sys.argv)}
     save_nav(out, net.cpu(), meta)
     write_text_atomic(out.with_suffix(".json"), json.dumps(
         {k: v for k, v in meta.items() if k != "format"}, indent=2))
     state_path.unlink(missing_ok=True)
     return meta
+
+
+def _manifold_provenance(folder: str) -> dict | None:
+    side = Path(folder) / "manifold.json"
+    if not side.exists():
+        return None
+    m = json.loads(side.read_text())
+    return {"command": m.get("command"), "config": m.get("config"),
+            "targets": len(m.get("targets", []))}
 
 
 def save_nav(path: str | Path, net: torch.nn.Module, meta: dict) -> Path:
