@@ -5,7 +5,10 @@ For each frame detected: *frame-to-setpoint latency* = wall time from the frame'
 arrival at the companion to the first offboard setpoint sent after its
 detection finished (the moment a decision on that frame can reach the vehicle).
 Also the sustained detector rate (frames detected per wall second) and the
-companion process's peak RSS.
+companion process's peak RSS. The detector runs on ``vantage companion``'s
+default threads (all cores but one): on the 2-core machine that shares its
+cores with the sim, 2 threads made every detection ~10× slower (1.7 Hz, p95
+660 ms) than 1 thread (13.4 Hz, p95 113 ms), measured on 16 Dec.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str = "train",
-              label: str = "car") -> dict:
+              label: str = "car", threads: int | None = None) -> dict:
     from perception.detection import create
 
     from .daemon import Session
@@ -36,7 +39,10 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
     if not ckpt.exists():
         raise ValueError(f"{ckpt} is missing; make it with: {MAKE_DETECTOR} "
                          f"(or pass --checkpoint)")
-    detector = create("ssd-vgg", checkpoint=str(ckpt))
+    from .daemon import default_threads
+
+    threads = threads or default_threads()  # as vantage companion runs it
+    detector = create("ssd-vgg", checkpoint=str(ckpt), threads=threads)
     api, video = _free_udp_port(), _free_udp_port()
     sim = subprocess.Popen(
         [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--speed-factor", "1",
@@ -79,7 +85,8 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
                 os.killpg(sim.pid, signal.SIGKILL)
                 sim.wait(5)
     lat = np.array(latencies) * 1000.0
-    return {"bench": "e2e", "world": world, "checkpoint": str(ckpt), "frames": n,
+    return {"bench": "e2e", "world": world, "checkpoint": str(ckpt), "threads": threads,
+            "frames": n,
             "wall_s": round(wall, 1), "detector_hz": round(n / wall, 2),
             "detect_ms_p50": round(float(np.median(detect_s)) * 1000, 1),
             "frame_to_setpoint_ms_p50": round(float(np.percentile(lat, 50)), 1),

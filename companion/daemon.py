@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -126,6 +127,15 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None,
                         help="run folder (default out/companion/<UTC time>)")
     parser.add_argument("--speed", type=float, default=4.0, help="offboard speed limit, m/s")
+    parser.add_argument("--threads", type=int, default=default_threads(),
+                        help="CPU threads for the detector and the navigation network "
+                             f"(default: all cores but one, here {default_threads()}; more "
+                             "threads than free cores make every inference far slower)")
+
+
+def default_threads() -> int:
+    """All cores but one, which the link, video and setpoint threads need."""
+    return max(1, (os.cpu_count() or 2) - 1)
 
 
 def setup(parser: argparse.ArgumentParser):
@@ -150,7 +160,10 @@ def serve(args, mission=None) -> int:
     """Shared by ``vantage companion`` and ``vantage mission run``."""
     from .models import load_detector, load_policy
 
-    detector = load_detector(args.models)
+    threads = getattr(args, "threads", None) or default_threads()
+    if threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
+    detector = load_detector(args.models, threads=threads)
     policies: dict[str, object] = {}
 
     def policy_for(name: str):

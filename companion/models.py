@@ -21,13 +21,15 @@ class ModelMissing(CompanionError):
         super().__init__(f"{path} is missing; make it with: {how}")
 
 
-def load_detector(models_dir: str | Path):
+def load_detector(models_dir: str | Path, threads: int | None = None):
+    """The shipped detector; ``threads`` sets torch's CPU threads (the navigation
+    network, in this process too, uses the same setting)."""
     from perception.detection import create
 
     path = Path(models_dir) / DETECTOR_FILE
     if not path.exists():
         raise ModelMissing(path, MAKE_DETECTOR)
-    return create("ssd-vgg", checkpoint=str(path))
+    return create("ssd-vgg", checkpoint=str(path), threads=threads)
 
 
 def load_policy(models_dir: str | Path, name: str, seed: int = 0):

@@ -69,7 +69,7 @@ def test_bench_all_writes_json_and_markdown_and_reports_failures(tmp_path, monke
     monkeypatch.setitem(sys.modules, "fake_benches", mod)
     monkeypatch.setattr(bench, "BENCHES", {"detector": ("ok", "fake_benches:ok"),
                                            "nav": ("broken", "fake_benches:broken")})
-    combined = bench.run_all(out_dir=str(tmp_path), progress=lambda m: None)
+    combined = bench.run_all(out_dir=str(tmp_path), progress=lambda m: None, isolate=False)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["results"].keys() == {"detector", "nav"} == combined["results"].keys()
     assert on_disk["results"]["detector"]["fps"] == 61.5
@@ -91,3 +91,12 @@ def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path
 def test_train_nav_rejects_a_bad_internal_size():
     r = vantage("train", "nav", "--internal-size", "12xfoo")
     assert r.returncode == 2 and "--internal-size" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bench_all_runs_each_bench_in_its_own_process_and_reports_its_failure():
+    import pytest
+
+    from vantage import bench
+
+    with pytest.raises(RuntimeError, match="exit 2: .*invalid choice: 'nosuch'"):
+        bench._run_isolated("nosuch")

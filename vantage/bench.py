@@ -43,8 +43,24 @@ def _load(name: str):
     return getattr(importlib.import_module(module_name), func)
 
 
-def run_all(names=None, out_dir: str = "bench", progress=print) -> dict:
-    """Every bench with its defaults; returns (and writes) the combined results."""
+def _run_isolated(name: str) -> dict:
+    """One bench in its own ``vantage bench NAME --json`` process: its peak RSS,
+    thread settings and any crash are its own."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "vantage.cli", "bench", name, "--json"],
+                       capture_output=True, text=True)
+    lines = [ln for ln in r.stdout.strip().splitlines() if ln.startswith("{")]
+    if r.returncode != 0 or not lines:
+        tail = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"exit {r.returncode}: {tail}")
+    return json.loads(lines[-1])
+
+
+def run_all(names=None, out_dir: str = "bench", progress=print, isolate: bool = True) -> dict:
+    """Every bench with its defaults, each in its own process unless ``isolate``
+    is False; returns (and writes) the combined results."""
     import datetime
     import os
     import platform
@@ -58,7 +74,7 @@ def run_all(names=None, out_dir: str = "bench", progress=print) -> dict:
         progress(f"bench {name} ...")
         t0 = time.perf_counter()
         try:
-            results[name] = _load(name)()
+            results[name] = _run_isolated(name) if isolate else _load(name)()
         except Exception as err:  # reported in the table, not dropped
             results[name] = {"bench": name, "error": f"{type(err).__name__}: {err}",
                              "traceback": traceback.format_exc(limit=3)}
