@@ -170,14 +170,13 @@ def match_detections(dets: Sequence[Detection], truths: Sequence[tuple[str, Sequ
 def reliability_diagram(scores, correct, path, title: str = "reliability", n_bins: int = 15,
                         calibrated_scores=None):
     """Save a reliability diagram (accuracy vs confidence per bin) as PNG."""
-    import io
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vantage.artifacts import write_bytes_atomic
+    from vantage.artifacts import write_figure_png
 
     fig, ax = plt.subplots(figsize=(5, 5))
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="perfect")
@@ -200,7 +199,4 @@ def reliability_diagram(scores, correct, path, title: str = "reliability", n_bin
     ax.set_title(title)
     ax.legend()
     ax.grid(alpha=0.3)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig)

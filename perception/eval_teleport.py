@@ -13,7 +13,6 @@ improve are discarded). Every policy sees the same spawns.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import sys
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.artifacts import write_figure_png, write_text_atomic
 from vantage.configfile import StrictModel
 
 from .detection import ground_truth_confidence
@@ -233,10 +232,7 @@ def plot_table(table: dict, path: Path) -> Path:
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig)
 
 
 def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
@@ -259,10 +255,7 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig)
 
 
 def setup(parser: argparse.ArgumentParser):

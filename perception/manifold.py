@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.artifacts import write_bytes_atomic, write_figure_png, write_text_atomic
 from vantage.configfile import StrictModel, load_yaml
 
 from .detection import Detection, ground_truth_confidence
@@ -264,10 +264,7 @@ def plot_polar(m: dict, path: str | Path, threshold: float = 0.9) -> Path:
     fig.colorbar(mesh, ax=ax, label="confidence", shrink=0.8)
     ax.set_title(f"{m['cls']} (world {int(m['world_seed'])}, target {int(m['target_id'])}), "
                  f"altitude {float(m['altitude_m']):.0f} m", fontsize=9)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig)
 
 
 def plot_label_mapping(m: dict, path: str | Path, radius_index: int | None = None,
@@ -308,10 +305,7 @@ def plot_label_mapping(m: dict, path: str | Path, radius_index: int | None = Non
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig)
 
 
 def setup(parser: argparse.ArgumentParser):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from flightsim import Setpoint, Simulation, VehicleConfig
 from flightsim.config import WindConfig
-from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.artifacts import write_figure_png, write_text_atomic
 
 
 @dataclass
@@ -168,10 +168,7 @@ def plot(log: FlightLog, path: Path) -> Path:
     ax.grid(alpha=0.3)
     fig.suptitle("Vantage F450 SITL: take-off, square, landing (JSBSim + PX4-style cascade)")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_figure_png(path, fig, dpi=110)
 
 
 def run_fly(altitude_m: float = 10.0, side_m: float = 20.0, wind_ned_m_s=(0.0, 0.0, 0.0),
