@@ -209,7 +209,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     state_path = _state_path(out)
     if state_path.exists():
         try:
-            st = torch.load(state_path, map_location="cpu", weights_only=False)
+            st = torch.load(state_path, map_location="cpu", weights_only=True)
         except Exception as err:
             raise ValueError(f"{state_path}: unreadable training state ({type(err).__name__}); "
                              "delete it to start over") from None
@@ -365,10 +365,11 @@ def setup(parser: argparse.ArgumentParser):
         else:
             try:
                 hw = tuple(int(v) for v in args.internal_size.lower().split("x"))
-                assert len(hw) == 2 and min(hw) >= 32
-            except (ValueError, AssertionError):
+            except ValueError:
+                hw = ()
+            if len(hw) != 2 or min(hw) < 32:
                 raise ValueError(f"--internal-size must be HxW (each >= 32) or 'full', "
-                                 f"got {args.internal_size!r}") from None
+                                 f"got {args.internal_size!r}")
         cfg = validate_mapping(NavTrainConfig, {
             "manifold": args.manifold, "model": args.model,
             "out": args.out or f"models/nav_{args.model}.pt", "threshold": args.threshold,
