@@ -76,7 +76,7 @@ def test_bench_all_writes_json_and_markdown_and_reports_failures(tmp_path, monke
     assert "RuntimeError: no checkpoint" in on_disk["results"]["nav"]["error"]
     assert "cores" in on_disk["machine"] and on_disk["date"]
     md = (tmp_path / "results.md").read_text()
-    assert "| detector | fps 61.5, latency_ms.p50 16.2, latency_ms.p95 20.0 |" in md
+    assert "| detector | fps 61.5, latency_ms.p50 16.2, latency_ms.p95 20 |" in md
     assert "| nav | **failed**: RuntimeError: no checkpoint |" in md
 
 

@@ -109,6 +109,10 @@ def _dig(d: dict, path: str):
     return d
 
 
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
 def markdown(combined: dict) -> str:
     lines = [f"Measured {combined['date']} on {combined['machine']} (Python "
              f"{combined['python']}), `vantage bench all`.", "",
@@ -117,7 +121,7 @@ def markdown(combined: dict) -> str:
         if "error" in r:
             figs = f"**failed**: {r['error']}"
         else:
-            figs = ", ".join(f"{k} {_dig(r, k)}" for k in HEADLINES.get(name, [])
+            figs = ", ".join(f"{k} {_fmt(_dig(r, k))}" for k in HEADLINES.get(name, [])
                              if _dig(r, k) is not None)
         lines.append(f"| {name} | {figs} | {r.get('bench_wall_s')} |")
     return "\n".join(lines) + "\n"
