@@ -34,8 +34,8 @@ class _ResNet18(nn.Module):
     """torchvision ResNet-18 from scratch, taking the camera's 420×240 image.
 
     ``internal_hw`` (optional): the network resizes its input to this size
-    first (bilinear, antialiased) — the paper's interface at a quarter of the
-    convolutions' cost. Saved in the checkpoint's metadata."""
+    first (bilinear, antialiased) — the paper's interface at a fraction of the
+    convolutions' cost (120×210: a quarter). Saved in the checkpoint's metadata."""
 
     def __init__(self, n_out: int, internal_hw: tuple[int, int] | None = None):
         super().__init__()
