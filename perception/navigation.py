@@ -49,6 +49,12 @@ class _ResNet18(nn.Module):
         return nn.functional.interpolate(x, size=self.internal_hw, mode="bilinear",
                                          antialias=True, align_corners=False)
 
+    def head(self, logits: torch.Tensor) -> torch.Tensor:
+        return logits
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.body(self.prepare(x)))
+
 
 class ProposalNet(_ResNet18):
     """ResNet-18 → 2 sigmoid outputs (normalised rotation, translation)."""
@@ -59,21 +65,12 @@ class ProposalNet(_ResNet18):
     def head(self, logits: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(logits)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.body(self.prepare(x)))
-
 
 class MoveClassifier(_ResNet18):
     """ResNet-18 → logits over the nine discrete moves of :class:`DiscreteMoves`."""
 
     def __init__(self, n_moves: int = 9, internal_hw: tuple[int, int] | None = None):
         super().__init__(n_moves, internal_hw)
-
-    def head(self, logits: torch.Tensor) -> torch.Tensor:
-        return logits
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.body(self.prepare(x))
 
 
 @dataclass(frozen=True)

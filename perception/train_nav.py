@@ -125,13 +125,12 @@ class Renderer:
                                   ground_truth=False).image
 
 
-def _targets(rows, cfg: NavTrainConfig, normalizer, moves, flip_mask):
-    rot = np.array([r[4] for r in rows])
-    trans = np.array([r[5] for r in rows])
-    rot = np.where(flip_mask, -rot, rot)
+def _targets(cfg: NavTrainConfig, normalizer, moves, rotation_rad, translation_m):
+    """Training targets: normalised (rotation, translation) for the regressor,
+    move classes for the classifier."""
     if cfg.model == "proposed":
-        return torch.from_numpy(normalizer.encode(rot, trans)).float()
-    return torch.from_numpy(moves.quantise(rot, trans))
+        return torch.from_numpy(normalizer.encode(rotation_rad, translation_m)).float()
+    return torch.from_numpy(moves.quantise(rotation_rad, translation_m))
 
 
 def _cache_images(rows, renderer, net, desc: str, progress: bool,
@@ -230,7 +229,8 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     cache = Path(cfg.manifold) / "cache" if cfg.cache else None
     train_x = _cache_images(train_rows, renderer, net, "render train views", progress, cache)
     val_x = _cache_images(val_rows, renderer, net, "render val views", progress, cache)
-    val_y = _targets(val_rows, cfg, normalizer, moves, np.zeros(len(val_rows), bool))
+    val_y = _targets(cfg, normalizer, moves, np.array([r[4] for r in val_rows]),
+                     np.array([r[5] for r in val_rows]))
     rot = np.array([r[4] for r in train_rows])
     trans = np.array([r[5] for r in train_rows])
     stopped = bad >= cfg.patience
@@ -253,9 +253,8 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
                 gain = torch.from_numpy(rng.uniform(1 - cfg.jitter, 1 + cfg.jitter, (n, 1, 1, 1)))
                 offset = torch.from_numpy(rng.uniform(-cfg.jitter, cfg.jitter, (n, 3, 1, 1)))
                 x = x * gain.float() + offset.float()
-            r = np.where(flips, -rot[idx], rot[idx])
-            y = (torch.from_numpy(normalizer.encode(r, trans[idx])).float()
-                 if cfg.model == "proposed" else torch.from_numpy(moves.quantise(r, trans[idx])))
+            y = _targets(cfg, normalizer, moves, np.where(flips, -rot[idx], rot[idx]),
+                         trans[idx])
             loss = loss_fn(net.head(net.body(x.to(device))), y.to(device))
             opt.zero_grad(set_to_none=True)
             loss.backward()
