@@ -104,6 +104,8 @@ class ActiveResult:
     clipped: list[str] = field(default_factory=list)
     distance_m: float = 0.0
     sim_time_s: float = 0.0
+    #: electrical energy the motors drew during the run (BATTERY_STATUS), J; None unknown
+    energy_j: float | None = None
     message: str = ""
 
     @property
@@ -126,6 +128,7 @@ class ActiveResult:
                 "proposals": [[round(r, 3), round(t, 2)] for r, t in self.proposals],
                 "visited": [v.name for v in self.views],
                 "distance_m": round(self.distance_m, 1), "sim_time_s": round(self.sim_time_s, 1),
+                "energy_j": None if self.energy_j is None else round(self.energy_j, 1),
                 "clipped": self.clipped, "message": self.message}
 
 
@@ -217,6 +220,7 @@ class ActivePerception:
         cfg = self.cfg
         veh = self.vehicle
         t0_us = veh.tm.time_us
+        e0 = veh.tm.energy_consumed_j
         self._last_pos = veh.tm.pos_ned_m
         res = ActiveResult(cfg.label, "not_improved", None, None)
         try:
@@ -229,6 +233,9 @@ class ActivePerception:
             self._event("crash", message=str(err))
         res.distance_m = self.distance_m
         res.sim_time_s = (veh.tm.time_us - t0_us) / 1e6
+        e1 = veh.tm.energy_consumed_j
+        if e0 is not None and e1 is not None:
+            res.energy_j = e1 - e0
         res.target_ned_m = self.track.estimate
         self._event("result", **res.summary())
         return res

@@ -204,6 +204,8 @@ def serve(args, mission=None) -> int:
     results = []
     try:
         session.vehicle.wait_connected(30.0)
+        # energy per run comes from BATTERY_STATUS (PX4 sends it at 0.5 Hz by default)
+        session.vehicle.request_rate("BATTERY_STATUS", 5.0)
         sampler.start()
         if mission is not None:
             from mission.runner import run_mission

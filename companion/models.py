@@ -41,6 +41,13 @@ def load_policy(models_dir: str | Path, name: str, seed: int = 0):
     if name == "static":
         return StaticPolicy()
     if name == "random":
+        # the same range as the proposed network's labels (as the teleport evaluation draws)
+        ref = Path(models_dir) / NAV_FILES["proposed"]
+        if ref.exists():
+            import torch
+
+            blob = torch.load(ref, map_location="cpu", weights_only=True)
+            return RandomPolicy(LabelNormalizer(**blob["normalizer"]), seed=seed)
         return RandomPolicy(LabelNormalizer(), seed=seed)
     if name not in NAV_FILES:
         raise ValueError(f"unknown policy {name!r}; known: static, random, "

@@ -68,6 +68,8 @@ class Telemetry:
     home_alt_amsl_m: float | None = None
     battery_remaining_pct: int | None = None
     battery_voltage_v: float | None = None
+    #: BATTERY_STATUS.energy_consumed since boot (J); None until one arrives or if unknown
+    energy_consumed_j: float | None = None
     texts: list[str] = field(default_factory=list)
 
 
@@ -303,6 +305,9 @@ class Vehicle:
         elif t == "SYS_STATUS":
             tm.battery_remaining_pct = m.battery_remaining
             tm.battery_voltage_v = m.voltage_battery / 1000.0
+        elif t == "BATTERY_STATUS":
+            if m.energy_consumed >= 0:  # -1: the autopilot does not know
+                tm.energy_consumed_j = m.energy_consumed * 100.0  # hJ
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
             tm.texts.append(text)
@@ -359,6 +364,18 @@ class Vehicle:
     def wait_connected(self, timeout_s: float = 10.0) -> None:
         self.link.wait_heartbeat(timeout_s)
         self.wait_until(lambda: self.tm.pos_ned_m is not None, 5.0, "LOCAL_POSITION_NED")
+
+    def request_rate(self, message: str, hz: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``message`` (e.g. "BATTERY_STATUS"), as
+        MAVSDK's ``set_rate_*`` do; False (logged) when the autopilot refuses or is silent."""
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{message}")
+        try:
+            self.link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz,
+                              retries=3)
+        except CompanionError as err:
+            log.warning("%s at %.1f Hz not set: %s", message, hz, err)
+            return False
+        return True
 
     # ------------------------------------------------------------ actions
 

@@ -192,7 +192,36 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--video-host", default="127.0.0.1", help="host the frames go to")
     parser.add_argument("--render-worker", action="store_true",
                         help="render the camera in a second process (the loop keeps stepping)")
+    parser.add_argument("--camera-fps", type=float, default=None,
+                        help="camera frames per second of sim time (default the world's, 30); "
+                             "fewer frames leave more CPU for the loop at a high speed factor")
+    parser.add_argument("--wind", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
+                        help="steady wind, m/s NED (where the air blows to; default the "
+                             "vehicle file's)")
+    parser.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"],
+                        default=None, help="Dryden turbulence (default the vehicle file's)")
     return run_cli
+
+
+def vehicle_config(name: str, wind_ned_m_s=None, turbulence: str | None = None) -> VehicleConfig:
+    """``configs/vehicles/NAME.yaml`` with the command line's wind over its own."""
+    config = VehicleConfig.named(name)
+    if wind_ned_m_s is None and turbulence is None:
+        return config
+    from pydantic import ValidationError
+
+    from .config import WindConfig
+
+    wind = config.wind.model_dump()
+    if wind_ned_m_s is not None:
+        wind["velocity_ned_m_s"] = tuple(wind_ned_m_s)
+    if turbulence is not None:
+        wind["turbulence"] = turbulence
+    try:
+        return config.model_copy(update={"wind": WindConfig(**wind)})
+    except ValidationError as err:
+        reason = err.errors()[0]["msg"].removeprefix("Value error, ")
+        raise ValueError(f"--wind {tuple(wind_ned_m_s)}: {reason}") from None
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -202,7 +231,7 @@ def run_cli(args: argparse.Namespace) -> int:
                        duration_s=args.duration, api_port=args.api_port,
                        gcs_port=args.gcs_port, api_target=args.api_target,
                        gcs_target=args.gcs_target)
-    sitl = Sitl(opts)
+    sitl = Sitl(opts, vehicle_config(args.vehicle, args.wind, args.turbulence))
     attached = None
     if args.world is not None:
         from .sitl_world import attach_world
@@ -210,6 +239,7 @@ def run_cli(args: argparse.Namespace) -> int:
         try:
             attached = attach_world(sitl, args.world, seed=args.world_seed,
                                     camera_pitch_deg=args.camera_pitch,
+                                    camera_fps=args.camera_fps,
                                     video_dests=[(args.video_host, args.video_port)],
                                     render_worker=args.render_worker)
         except BaseException:
@@ -220,8 +250,13 @@ def run_cli(args: argparse.Namespace) -> int:
               f"{args.video_host}:{args.video_port}", flush=True)
     links = ", ".join(f"{lk.name} {lk.sock.getsockname()[1]}->{lk.target[1] if lk.target else '-'}"
                       for lk in sitl.endpoint.links)
+    wind = sitl.sim.config.wind
+    calm = wind.velocity_ned_m_s == (0.0, 0.0, 0.0) and wind.turbulence == "none"
+    blowing = "" if calm else \
+        f", wind {wind.velocity_ned_m_s} m/s NED, turbulence {wind.turbulence}"
     print(f"vantage sim: sysid {1 + opts.instance}, udp {links}, speed factor "
-          f"{opts.speed_factor or 'max'}{', teleport' if opts.teleport else ''}", flush=True)
+          f"{opts.speed_factor or 'max'}{', teleport' if opts.teleport else ''}{blowing}",
+          flush=True)
 
     def _term(signum, frame):
         sitl.stop()

@@ -52,6 +52,7 @@ class AttachedWorld:
 
 def attach_world(sitl, name_or_path: str | Path, seed: int = 0,
                  camera_pitch_deg: float | None = None,
+                 camera_fps: float | None = None,
                  video_dests: list[tuple[str, int]] | None = None,
                  render_worker: bool = False) -> AttachedWorld:
     """Load the world and attach its camera streamer, collision checker and
@@ -61,6 +62,10 @@ def attach_world(sitl, name_or_path: str | Path, seed: int = 0,
         if not (math.isfinite(camera_pitch_deg) and -90 <= camera_pitch_deg <= 30):
             raise ValueError(f"--camera-pitch must be in [-90, 30] deg, got {camera_pitch_deg}")
         camera = camera.model_copy(update={"gimbal_pitch_deg": float(camera_pitch_deg)})
+    if camera_fps is not None:
+        if not (math.isfinite(camera_fps) and 0 < camera_fps <= 240):
+            raise ValueError(f"--camera-fps must be in (0, 240], got {camera_fps}")
+        camera = camera.model_copy(update={"fps": float(camera_fps)})
     world = World.load(name_or_path, seed=seed, camera=camera)
     try:
         dests = list(video_dests or [("127.0.0.1", DEFAULT_VIDEO_PORT)])

@@ -58,7 +58,17 @@ def _takeoff(ctx: MissionContext, s) -> None:
 
 def _goto(ctx: MissionContext, s) -> None:
     yaw = None if s.yaw_deg is None else math.radians(s.yaw_deg)
-    ctx.vehicle.fly_to(s.ned_m, tol_m=s.tolerance_m, timeout_s=s.timeout_s, yaw_rad=yaw)
+    v = ctx.vehicle
+    transit = ctx.mission.transit_alt_m
+    here = v.tm.pos_ned_m
+    if transit is not None and here is not None and \
+            math.dist(here[:2], s.ned_m[:2]) > 2.0 and min(-here[2], -s.ned_m[2]) < transit:
+        # climb where it is, cross at the transit altitude, descend at the goal
+        if -here[2] < transit - s.tolerance_m:
+            v.fly_to((here[0], here[1], -transit), tol_m=s.tolerance_m, timeout_s=s.timeout_s)
+        v.fly_to((s.ned_m[0], s.ned_m[1], min(-transit, s.ned_m[2])), tol_m=s.tolerance_m,
+                 timeout_s=s.timeout_s, yaw_rad=yaw)
+    v.fly_to(s.ned_m, tol_m=s.tolerance_m, timeout_s=s.timeout_s, yaw_rad=yaw)
 
 
 def _yaw(ctx: MissionContext, s) -> None:

@@ -100,6 +100,10 @@ class MissionHeader(StrictModel):
     name: str = "mission"
     speed_m_s: float = Field(4.0, gt=0.1, le=12)
     geofence: GeofenceConfig = GeofenceConfig()
+    #: safe transit altitude above the tallest obstacles, m: a ``goto`` that moves more
+    #: than 2 m sideways and starts or ends below it climbs to it first, crosses at
+    #: it, and descends at the goal (as PX4's RTL climbs to RTL_RETURN_ALT)
+    transit_alt_m: float | None = Field(None, gt=0, le=120)
     steps: list = Field(min_length=1)
 
 
@@ -108,6 +112,7 @@ class Mission(StrictModel):
     speed_m_s: float
     geofence: GeofenceConfig
     steps: tuple[tuple[str, StrictModel], ...]  # (kind, arguments)
+    transit_alt_m: float | None = None
     source: str = "<mapping>"
 
 
@@ -188,6 +193,10 @@ def validate_mission(data, source: str = "<mapping>",
         g = head.geofence
         if g.min_alt_m >= g.max_alt_m:
             problems.append(("geofence", "min_alt_m must be below max_alt_m"))
+        if head.transit_alt_m is not None and not \
+                g.min_alt_m <= head.transit_alt_m <= g.max_alt_m:
+            problems.append(("transit_alt_m", f"{head.transit_alt_m} m outside the geofence "
+                             f"band [{g.min_alt_m}, {g.max_alt_m}] m"))
         for i, (kind, step) in enumerate(steps):
             alt = step.altitude_m if kind == "takeoff" else -step.ned_m[2] \
                 if kind == "goto" else None
@@ -204,7 +213,7 @@ def validate_mission(data, source: str = "<mapping>",
         raise ConfigError(source, [(f, f"{_where(lines, f)}{why}" if f else why)
                                    for f, why in problems])
     return Mission(name=head.name, speed_m_s=head.speed_m_s, geofence=head.geofence,
-                   steps=tuple(steps), source=source)
+                   steps=tuple(steps), transit_alt_m=head.transit_alt_m, source=source)
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -192,25 +192,31 @@ def episodes_csv(spawn_list: list[dict], episodes: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown_table(table: dict, mode: str) -> str:
-    lines = [f"### Table I ({mode}, {next(iter(table.values()))['episodes']} episodes per "
-             "method)", "",
-             "| method | success rate (95 % CI) | improvement rate (95 % CI) | ending ≥ p_thres "
-             "| mean path (m) | paper: success / improvement |",
-             "|---|---|---|---|---|---|"]
+def markdown_table(table: dict, mode: str, per_row: bool = False) -> str:
+    """Table I as Markdown; ``per_row``: each method's episode count in a column
+    (the flown evaluation leaves out different episodes per method)."""
+    head = f"### Table I ({mode}" + ("" if per_row else
+                                     f", {next(iter(table.values()))['episodes']} episodes "
+                                     "per method") + ")"
+    lines = [head, "",
+             "| method | " + ("episodes | " if per_row else "") + "success rate (95 % CI) | "
+             "improvement rate (95 % CI) | ending ≥ p_thres | mean path (m) | paper: success "
+             "/ improvement |",
+             "|---|---|---|---|---|---|" + ("---|" if per_row else "")]
     for name, r in table.items():
         lo, hi = r["success_rate_ci95"]
         ilo, ihi = r["improvement_rate_ci95"]
         paper = PAPER_TABLE_I.get(name)
         ref = f"{100 * paper[0]:.0f} % / {100 * paper[1]:.1f} %" if paper else "—"
-        lines.append(f"| {name} | {100 * r['success_rate']:.0f} % ({100 * lo:.0f}–"
+        lines.append(f"| {name} | " + (f"{r['episodes']} | " if per_row else "") +
+                     f"{100 * r['success_rate']:.0f} % ({100 * lo:.0f}–"
                      f"{100 * hi:.0f}) | {100 * r['improvement_rate']:.1f} % ({100 * ilo:.0f}–"
                      f"{100 * ihi:.0f}) | {100 * r['reached_p_thres']:.0f} % | "
                      f"{r['mean_path_m']:.1f} | {ref} |")
     return "\n".join(lines) + "\n"
 
 
-def plot_table(table: dict, path: Path) -> Path:
+def plot_table(table: dict, path: Path, label: str = "Vantage (teleport)") -> Path:
     """Success rate per policy with its 95 % CI, beside the paper's."""
     import matplotlib
 
@@ -222,7 +228,7 @@ def plot_table(table: dict, path: Path) -> Path:
     ours = np.array([table[n]["success_rate"] for n in names])
     ci = np.array([table[n]["success_rate_ci95"] for n in names]).T
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    ax.bar(x - 0.2, 100 * ours, 0.4, label="Vantage (teleport)",
+    ax.bar(x - 0.2, 100 * ours, 0.4, label=label,
            yerr=100 * np.abs(ci - ours), capsize=4)
     paper = [100 * PAPER_TABLE_I[n][0] if n in PAPER_TABLE_I else np.nan for n in names]
     ax.bar(x + 0.2, paper, 0.4, label="paper, Table I", color="0.7")
@@ -258,18 +264,21 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
     return write_figure_png(path, fig)
 
 
-def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--mode", choices=["teleport"], default="teleport",
-                        help="teleport: instant viewpoint changes (the flown mode is issue 8)")
+def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
+                  policies=("static", "random", "classification", "proposed")) -> None:
+    parser.add_argument("--mode", choices=list(modes), default="teleport",
+                        help="teleport: instant viewpoint changes"
+                             + ("; sitl: every episode flown by vantage sim + vantage companion"
+                                " over MAVLink" if "sitl" in modes else ""))
     parser.add_argument("--episodes", type=int, default=100, help="episodes per policy")
     parser.add_argument("--world-seed", type=int, nargs="+", default=None,
                         help="evaluation world seeds (default 200..204)")
-    parser.add_argument("--policies", nargs="+", default=None,
-                        choices=["static", "random", "classification", "proposed"],
-                        help="which policies (default all four)")
+    parser.add_argument("--policies", nargs="+", default=None, choices=list(policies),
+                        help="which policies (default static random classification proposed)")
     parser.add_argument("--models", default="models",
-                        help="folder with nav_proposed.pt and nav_classification.pt")
-    parser.add_argument("--checkpoint", default=None, help="detector checkpoint")
+                        help="folder with ssd_vgg.pt, nav_proposed.pt and nav_classification.pt")
+    parser.add_argument("--checkpoint", default=None,
+                        help="detector checkpoint (teleport; default MODELS/ssd_vgg.pt)")
     parser.add_argument("--threshold", type=float, default=None,
                         help="p_thres: trigger below it, report the share ending at/above it")
     parser.add_argument("--out", default="out/eval")
@@ -278,29 +287,34 @@ def setup(parser: argparse.ArgumentParser):
                         help="print the table as one JSON object on the last line")
     parser.add_argument("--no-progress", action="store_true")
 
-    def run(args) -> int:
-        from vantage.configfile import validate_mapping
 
-        over: dict = {"episodes": args.episodes, "seed": args.seed}
-        if args.world_seed:
-            over["seeds"] = args.world_seed
-        if args.threshold is not None:
-            over["p_thres"] = args.threshold
-        if args.checkpoint:
-            over["checkpoint"] = args.checkpoint
-        models = Path(args.models)
-        names = args.policies or ["static", "random", "classification", "proposed"]
-        over["policies"] = {n: (str(models / f"nav_{n}.pt")
-                                if n in ("classification", "proposed") else None)
-                            for n in names}
-        cfg = validate_mapping(TeleportEvalConfig, over, "command line")
-        result = evaluate(cfg, args.out, progress=not args.no_progress,
-                          command="vantage " + " ".join(sys.argv[1:]))
-        print(markdown_table(result["table"], "teleport"))
-        print(f"written: {Path(args.out) / 'teleport.json'}, teleport.md, "
-              f"teleport_episodes.csv, teleport_table.png, teleport_success_vs_initial.png")
-        if args.json:
-            print(json.dumps({"mode": "teleport", "table": result["table"]}))
-        return 0
+def run_cli(args) -> int:
+    from vantage.configfile import validate_mapping
 
-    return run
+    over: dict = {"episodes": args.episodes, "seed": args.seed}
+    if args.world_seed:
+        over["seeds"] = args.world_seed
+    if args.threshold is not None:
+        over["p_thres"] = args.threshold
+    models = Path(args.models)
+    over["checkpoint"] = args.checkpoint or str(models / "ssd_vgg.pt")
+    names = args.policies or ["static", "random", "classification", "proposed"]
+    over["policies"] = {n: (str(models / f"nav_{n}.pt")
+                            if n in ("classification", "proposed") else None)
+                        for n in names}
+    cfg = validate_mapping(TeleportEvalConfig, over, "command line")
+    result = evaluate(cfg, args.out, progress=not args.no_progress,
+                      command="vantage " + " ".join(sys.argv[1:]))
+    print(markdown_table(result["table"], "teleport"))
+    print(f"written: {Path(args.out) / 'teleport.json'}, teleport.md, "
+          f"teleport_episodes.csv, teleport_table.png, teleport_success_vs_initial.png")
+    if args.json:
+        print(json.dumps({"mode": "teleport", "table": result["table"]}))
+    return 0
+
+
+def setup(parser: argparse.ArgumentParser):
+    """The teleport evaluation alone (``vantage eval`` adds the flown mode:
+    :mod:`vantage.eval_cli`)."""
+    add_arguments(parser)
+    return run_cli

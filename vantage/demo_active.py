@@ -14,44 +14,13 @@ random-proposal baseline instead and says so (and which command makes the networ
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
 from vantage.errors import UserError
-from vantage.net import free_udp_port as _free_udp_port
-
-REPO = Path(__file__).resolve().parent.parent
-
-
-def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> None:
-    if proc.poll() is not None:
-        return
-    try:
-        os.killpg(proc.pid, sig)
-        proc.wait(wait_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(5)
-    except ProcessLookupError:
-        pass
-
-
-def _json_lines(text: str) -> list[dict]:
-    out = []
-    for line in text.splitlines():
-        line = line.strip()
-        if line.startswith("{"):
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass
-    return out
+from vantage.procs import REPO, json_lines, start_companion, start_sim, stop
 
 
 def run_demo(models: str | Path = "models", mission: str | Path | None = None,
@@ -87,31 +56,18 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
         mission.write_text(yaml.safe_dump(data, sort_keys=False))
     for n in notes:
         print(f"vantage demo: {n}", flush=True)
-    api, video = _free_udp_port(), _free_udp_port()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sim_log = open(out / "sim.log", "w")
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--world-seed",
-         str(world_seed), "--speed-factor", str(speed_factor), "--api-port", "0",
-         "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
-         "--video-port", str(video), "--headless"],
-        cwd=REPO, stdout=sim_log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    sim, api, video = start_sim(world, world_seed, out / "sim.log", speed_factor)
     comp = None
     t0 = time.monotonic()
     try:
         print(f"vantage demo: vantage sim (world {world}, seed {world_seed}, speed factor "
               f"{speed_factor}) pid {sim.pid}; companion flies {mission} with policy {policy}",
               flush=True)
-        comp = subprocess.Popen(
-            [sys.executable, "-m", "vantage.cli", "companion", "--connect",
-             f"udpin:127.0.0.1:{api}", "--video", str(video), "--models", str(models),
-             "--mission", str(mission), "--out", str(out / "run")],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True, env=env)
+        comp = start_companion(api, video, models, mission, out / "run")
         try:
             text, _ = comp.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            _stop(comp)
+            stop(comp)
             text = comp.stdout.read() if comp.stdout else ""
             raise UserError(f"the companion did not finish within {timeout_s:.0f} s; see "
                             f"{out / 'companion.log'}") from None
@@ -119,10 +75,9 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
             (out / "companion.log").write_text(text if isinstance(text, str) else "")
     finally:
         if comp is not None:
-            _stop(comp)
-        _stop(sim)
-        sim_log.close()
-    lines = _json_lines(text)
+            stop(comp)
+        stop(sim)
+    lines = json_lines(text)
     mission_res = next((d for d in lines if "mission" in d), None)
     files = next((d["files"] for d in lines if "files" in d), {})
     if mission_res is None:

@@ -1,0 +1,76 @@
+"""``vantage eval --mode sitl`` flown for real: ``vantage sim`` and ``vantage
+companion`` processes, the shipped models, two spawns; and one job as a Ray task
+on a local Ray instance."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from vantage import eval_sitl as ev
+
+REPO = Path(__file__).resolve().parents[2]
+STATUSES = {"ok", "collision", "failed", "not_triggered", "spawn_blocked"}
+
+pytestmark = pytest.mark.skipif(not (REPO / "models" / "ssd_vgg.pt").exists(),
+                                reason="needs the shipped detector (make models)")
+
+
+@pytest.mark.slow
+def test_flown_evaluation_of_two_spawns_reports_every_episode(tmp_path):
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, "-m", "vantage.cli", "eval", "--mode", "sitl", "--episodes", "2",
+         "--world-seed", "200", "--policies", "static", "proposed", "--spawns-per-job", "2",
+         "--workers", "1", "--out", str(out), "--json", "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=900,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["mode"] == "sitl" and set(summary["table"]) == {"static", "proposed"}
+    for name, counts in summary["counts"].items():
+        assert sum(counts[s] for s in STATUSES) == 2, (name, counts)
+    result = json.loads((out / "sitl.json").read_text())
+    for name, recs in result["episodes"].items():
+        assert [r["episode"] for r in recs] == [0, 1]
+        for r in recs:
+            assert r["status"] in STATUSES, r
+            if r["status"] == "ok":
+                assert 0 < r["initial"] <= r["final"] <= 1  # the best view is kept
+                assert r["energy_j"] > 0 and r["time_s"] > 0 and r["track"]
+        # the static policy does not move the vehicle; the network does
+        if name == "static":
+            assert all(r.get("path_m", 0) < 3.0 for r in recs if r["status"] == "ok")
+    assert set(result["flown_minus_teleport"]) == {"static", "proposed"}
+    for f in ("sitl.md", "sitl_episodes.csv", "sitl_table.png", "sitl_success_vs_initial.png"):
+        assert (out / f).stat().st_size > 0, f
+    jobs = list((out / "jobs").iterdir())
+    assert jobs and all((j / "result.json").exists() for j in jobs)
+    # a rerun with the same flags reads the flown jobs back instead of flying again
+    again = subprocess.run(proc.args, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    result2 = json.loads((out / "sitl.json").read_text())
+    assert all(j["cached"] for j in result2["jobs"])
+    assert result2["table"] == result["table"]
+
+
+@pytest.mark.slow
+def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
+    pytest.importorskip("ray")
+    cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
+                            models=str(REPO / "models"))
+    # eval world 200, target 2, from the north-east: clear of trees (see flight_plans)
+    spawn_list = [{"world_seed": 200, "target": 2, "angle_rad": 1.883, "radius_m": 27.67,
+                   "initial": 0.84}]
+    plans = ev.flight_plans(cfg, spawn_list)
+    assert plans[0]["blocked"] is None, plans[0]
+    seen = []
+    recs = ev.fly_all(cfg, spawn_list, plans, ["static", "random"], tmp_path, seen.append)
+    assert len(seen) >= 1 and all(not r.get("cached") for r in seen)
+    assert set(recs) == {(0, "static"), (0, "random")}
+    for rec in recs.values():
+        assert rec["status"] in STATUSES, rec
+    assert any(r["status"] == "ok" for r in recs.values()), recs

@@ -1,0 +1,78 @@
+"""``vantage sim`` and ``vantage companion`` as child processes, as a user starts them.
+
+Shared by ``vantage demo`` and ``vantage eval --mode sitl``: each child runs in
+its own process group (so its own children go with it) on ports picked free,
+and :func:`stop` ends it with SIGTERM, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from vantage.net import free_udp_port
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def start_sim(world: str, world_seed: int, log_path: Path, speed_factor: float = 2.0,
+              extra: list[str] | None = None) -> tuple[subprocess.Popen, int, int]:
+    """``vantage sim --world ... --headless`` sending the API link and the camera to
+    two free ports; returns (process, api_port, video_port). Its output goes to
+    ``log_path``."""
+    api, video = free_udp_port(), free_udp_port()
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--world-seed",
+             str(world_seed), "--speed-factor", str(speed_factor), "--api-port", "0",
+             "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
+             "--video-port", str(video), "--headless", *(extra or [])],
+            cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            env=_env())
+    return proc, api, video
+
+
+def start_companion(api: int, video: int, models: str | Path, mission: str | Path,
+                    out: str | Path, extra: list[str] | None = None) -> subprocess.Popen:
+    """``vantage companion --mission FILE`` on the sim's ports, output piped (text)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "vantage.cli", "companion", "--connect",
+         f"udpin:127.0.0.1:{api}", "--video", str(video), "--models", str(models),
+         "--mission", str(mission), "--out", str(out), *(extra or [])],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True, env=_env())
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> None:
+    """End ``proc`` and its process group: ``sig``, then SIGKILL after ``wait_s``."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, sig)
+        proc.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+    except ProcessLookupError:
+        pass
+
+
+def json_lines(text: str) -> list[dict]:
+    """The JSON objects printed one per line in a child's output."""
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+    return out
