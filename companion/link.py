@@ -248,10 +248,33 @@ class Link:
         if len(params) > 7:
             raise ValueError(f"a COMMAND_LONG has 7 params, got {len(params)}")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        for attempt in range(retries):
-            sent = time.monotonic()
+
+        def send(attempt: int) -> None:
             self.send("command_long", self.target_system, self.target_component, command,
                       attempt, *p)
+
+        self._command(command, send, timeout_s, retries, done)
+
+    def command_int(self, command: int, frame: int, p1: float, p2: float, p3: float,
+                    p4: float, x_dege7: int, y_dege7: int, z: float, timeout_s: float = 0.5,
+                    retries: int = 8, done: Callable[[], bool] | None = None) -> None:
+        """COMMAND_INT: as :meth:`command`, with the position as integers (lat/lon
+        in degE7: centimetres, where COMMAND_LONG's float32 degrees are ~0.4 m)."""
+        args = (float(p1), float(p2), float(p3), float(p4), int(x_dege7), int(y_dege7),
+                float(z))
+
+        def send(attempt: int) -> None:
+            # COMMAND_INT has no confirmation field: a retry is the same message
+            self.send("command_int", self.target_system, self.target_component, frame,
+                      command, 0, 0, *args)
+
+        self._command(command, send, timeout_s, retries, done)
+
+    def _command(self, command: int, send: Callable[[int], None], timeout_s: float,
+                 retries: int, done: Callable[[], bool] | None) -> None:
+        for attempt in range(retries):
+            sent = time.monotonic()
+            send(attempt)
             deadline = sent + timeout_s
             with self._cond:
                 while True:

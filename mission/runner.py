@@ -2,8 +2,13 @@
 
 Each step is one small handler in :data:`HANDLERS`; ``perceive`` runs the
 companion's :class:`~companion.active.ActivePerception` with the detector and a
-policy from ``policy_for(name)``. A pilot override or a crash ends the mission
-(the companion stops commanding); any other error puts the vehicle in Hold.
+policy from ``policy_for(name)``; ``orbit`` hands the vehicle to the autopilot's
+ORBIT mode (:func:`companion.orbit.fly_orbit`) and takes it back; ``search``
+flies a pattern until the detector confirms the label
+(:class:`companion.search.Search`) and keeps where it is, by label, for the next
+``perceive`` without ``target_ne_m``. A pilot override or a crash ends the
+mission (the companion stops commanding); any other error, and a search that
+finds nothing with ``on_fail: abort``, puts the vehicle in Hold.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from dataclasses import dataclass, field
 from companion.active import ActiveConfig, ActivePerception, ActiveResult
 from companion.geometry import SIZE_PRIOR_HEIGHT_M, Geofence
 from companion.link import CompanionError
+from companion.orbit import OrbitResult, fly_orbit
+from companion.search import PATTERNS, Search, SearchConfig, SearchResult
 from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
 from companion.video import VideoInput
 
@@ -30,6 +37,8 @@ class MissionResult:
     completed: bool = False
     steps_done: list[str] = field(default_factory=list)
     perceive: list[ActiveResult] = field(default_factory=list)
+    orbits: list[OrbitResult] = field(default_factory=list)
+    searches: list[SearchResult] = field(default_factory=list)
     error: str = ""
     landed: bool = False
     disarmed: bool = False
@@ -37,7 +46,13 @@ class MissionResult:
     def summary(self) -> dict:
         return {"mission": self.name, "completed": self.completed, "steps": self.steps_done,
                 "error": self.error, "landed": self.landed, "disarmed": self.disarmed,
-                "perceive": [r.summary() for r in self.perceive]}
+                "perceive": [r.summary() for r in self.perceive],
+                "orbit": [r.summary() for r in self.orbits],
+                "search": [r.summary() for r in self.searches]}
+
+
+class SearchFailed(CompanionError):
+    """A search with ``on_fail: abort`` did not find its label."""
 
 
 @dataclass
@@ -50,6 +65,8 @@ class MissionContext:
     result: MissionResult
     on_event: Callable[[str, dict], None] | None = None
     on_frame: Callable | None = None
+    #: label -> the last position a search found it at (NED, m; d of its centre)
+    found_ned_m: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
 def _takeoff(ctx: MissionContext, s) -> None:
@@ -84,8 +101,8 @@ def _perceive(ctx: MissionContext, s) -> None:
                        budget_m=s.budget_m, budget_s=s.budget_s, settle_s=s.settle_s,
                        initial_frames=s.initial_frames,
                        geofence=Geofence(g.radius_m, g.min_alt_m, g.max_alt_m),
-                       target_hint_ned_m=None if s.target_ne_m is None else
-                       (*s.target_ne_m, -SIZE_PRIOR_HEIGHT_M.get(s.label, 1.5) / 2))
+                       target_hint_ned_m=ctx.found_ned_m.get(s.label) if s.target_ne_m is None
+                       else (*s.target_ne_m, -SIZE_PRIOR_HEIGHT_M.get(s.label, 1.5) / 2))
     ap = ActivePerception(ctx.vehicle, ctx.video, ctx.detector, ctx.policy_for(s.policy), cfg,
                           on_event=ctx.on_event, on_frame=ctx.on_frame)
     res = ap.run()
@@ -94,6 +111,41 @@ def _perceive(ctx: MissionContext, s) -> None:
         raise PilotOverride(res.message)
     if res.outcome == "crash":
         raise VehicleCrashed(res.message)
+
+
+def _orbit(ctx: MissionContext, s) -> None:
+    speed = s.speed_m_s or ctx.mission.speed_m_s
+    v = ctx.vehicle
+    if s.point_gimbal:
+        alt = s.altitude_m if s.altitude_m is not None else -v.tm.pos_ned_m[2]
+        v.set_gimbal_pitch(-math.atan2(alt, s.radius_m))  # at the centre's ground
+    if s.timeout_s is not None:
+        timeout = s.timeout_s
+    else:
+        on_circle = s.seconds if s.turns is None else 2 * math.pi * s.radius_m * s.turns / speed
+        timeout = 2 * on_circle + 30.0
+    res = fly_orbit(v, s.centre_ne_m, s.radius_m, speed, s.direction == "clockwise",
+                    turns=s.turns, seconds=s.seconds, altitude_m=s.altitude_m,
+                    timeout_s=timeout, on_event=ctx.on_event)
+    ctx.result.orbits.append(res)
+
+
+def _search(ctx: MissionContext, s) -> None:
+    v = ctx.vehicle
+    here = v.tm.pos_ned_m
+    make = PATTERNS[s.pattern]
+    extra = {"start_ne_m": here[:2]} if s.pattern == "lawnmower" and here else {}
+    wps = make(s.centre_ne_m, s.size_m, s.spacing_m, -s.altitude_m, **extra)
+    cfg = SearchConfig(label=s.label, min_score=s.min_score, confirm_frames=s.confirm_frames,
+                       waypoints=tuple(wps), speed_m_s=s.speed_m_s,
+                       gimbal_pitch_rad=math.radians(s.gimbal_pitch_deg), timeout_s=s.timeout_s)
+    res = Search(v, ctx.video, ctx.detector, cfg, on_event=ctx.on_event,
+                 on_frame=ctx.on_frame).run()
+    ctx.result.searches.append(res)
+    if res.found and res.target_ned_m is not None:
+        ctx.found_ned_m[s.label] = res.target_ned_m
+    elif s.on_fail == "abort":
+        raise SearchFailed(f"search for {s.label!r} failed: {res.message or 'not localised'}")
 
 
 def _land(ctx: MissionContext, s) -> None:
@@ -116,7 +168,7 @@ def _rtl(ctx: MissionContext, s) -> None:
 
 HANDLERS: dict[str, Callable[[MissionContext, object], None]] = {
     "takeoff": _takeoff, "goto": _goto, "yaw": _yaw, "gimbal": _gimbal, "hold": _hold,
-    "perceive": _perceive, "land": _land, "rtl": _rtl,
+    "perceive": _perceive, "orbit": _orbit, "search": _search, "land": _land, "rtl": _rtl,
 }
 
 

@@ -12,7 +12,21 @@
       - yaw: {deg: 10}
       - hold: {seconds: 2}
       - perceive: {label: car, threshold: 0.9, policy: proposed, rounds: 1}
+      - orbit: {centre_ne_m: [20, 0], radius_m: 8, turns: 1, direction: clockwise}
+      - search: {label: car, pattern: lawnmower, centre_ne_m: [20, 0], size_m: [30, 30],
+                 spacing_m: 12, altitude_m: 12, on_fail: abort}
+      - perceive: {label: car}         # no target_ne_m: the car the search found
       - land: {}                       # or rtl: {}
+
+Steps: ``takeoff`` (altitude_m), ``goto`` (ned_m, yaw_deg, tolerance_m, timeout_s),
+``yaw`` (deg), ``gimbal`` (pitch_deg), ``hold`` (seconds), ``perceive`` (label,
+threshold, policy, rounds, budget_m, budget_s, settle_s, initial_frames,
+target_ne_m), ``orbit`` (centre_ne_m, radius_m, speed_m_s, turns | seconds,
+direction, altitude_m, point_gimbal, timeout_s: MAV_CMD_DO_ORBIT, front to the
+centre), ``search`` (label, min_score, confirm_frames, pattern, centre_ne_m,
+size_m, spacing_m, altitude_m, speed_m_s, gimbal_pitch_deg, timeout_s, on_fail:
+fly a pattern until the label is seen, localise it), ``land`` (timeout_s),
+``rtl`` (timeout_s).
 
 Each step is a mapping with one key, the step's kind. :func:`load_mission`
 reports *every* problem as ``file: line N: field.path: reason``
@@ -26,7 +40,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from vantage.configfile import ConfigError, StrictModel, read_yaml
 
@@ -76,6 +90,80 @@ class Perceive(StrictModel):
         None, description="rough position of the object of interest (local NED, m)")
 
 
+def _finite(v):
+    if v is not None and not all(math.isfinite(x) for x in v):
+        raise ValueError("must be finite")
+    return v
+
+
+class Orbit(StrictModel):
+    """Circle ``centre_ne_m`` (front and camera to the centre) for ``turns`` or
+    ``seconds``, through MAV_CMD_DO_ORBIT; the companion takes back control after."""
+
+    centre_ne_m: tuple[float, float] = Field(description="local NED from home, m")
+    radius_m: float = Field(ge=1.0, le=200.0)
+    speed_m_s: float | None = Field(
+        None, gt=0, le=10, description="tangential; default the mission's speed_m_s "
+        "(the vehicle caps it at sqrt(2 m/s^2 * radius))")
+    turns: float | None = Field(None, gt=0, le=20)
+    seconds: float | None = Field(None, gt=0, le=1200, description="on the circle")
+    direction: Literal["clockwise", "counter-clockwise"] = "clockwise"
+    altitude_m: float | None = Field(None, ge=1.0, le=120.0,
+                                     description="above home; default: the current one")
+    point_gimbal: bool = Field(True, description="pitch the camera at the centre's ground")
+    timeout_s: float | None = Field(None, gt=0, description="default: twice the expected time "
+                                    "plus 30 s")
+
+    @field_validator("centre_ne_m")
+    @classmethod
+    def _finite_centre(cls, v):
+        return _finite(v)
+
+    @model_validator(mode="after")
+    def _turns_or_seconds(self):
+        if (self.turns is None) == (self.seconds is None):
+            raise ValueError("give exactly one of turns or seconds")
+        return self
+
+
+class Search(StrictModel):
+    """Fly ``pattern`` over the area, camera pitched down, detecting on every
+    frame until ``label`` scores >= ``min_score`` on ``confirm_frames`` frames in a
+    row; the target is localised and kept for the next ``perceive`` step."""
+
+    label: str = "car"
+    min_score: float = Field(0.5, gt=0, le=1)
+    confirm_frames: int = Field(2, ge=1, le=30)
+    pattern: Literal["lawnmower", "expanding_square"] = "lawnmower"
+    centre_ne_m: tuple[float, float] = Field(description="centre of the area, local NED, m")
+    size_m: tuple[float, float] = Field(description="extent north x east, m")
+    spacing_m: float = Field(10.0, gt=1, le=100, description="between lanes / square legs")
+    altitude_m: float = Field(ge=1.0, le=120.0)
+    speed_m_s: float | None = Field(None, gt=0.1, le=12, description="default: the mission's")
+    gimbal_pitch_deg: float = Field(-50.0, ge=-90, le=0)
+    timeout_s: float = Field(300.0, gt=0, le=3600)
+    on_fail: Literal["abort", "continue"] = "abort"
+
+    @field_validator("centre_ne_m")
+    @classmethod
+    def _finite_centre(cls, v):
+        return _finite(v)
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive(cls, v):
+        if not all(math.isfinite(x) and x > 0 for x in v):
+            raise ValueError("both sides must be finite and > 0")
+        return v
+
+    @model_validator(mode="after")
+    def _spacing_fits(self):
+        if self.spacing_m > max(self.size_m):
+            raise ValueError(f"spacing_m {self.spacing_m} is larger than the area "
+                             f"{self.size_m[0]} x {self.size_m[1]} m")
+        return self
+
+
 class Land(StrictModel):
     timeout_s: float = Field(90.0, gt=0)
 
@@ -86,7 +174,7 @@ class Rtl(StrictModel):
 
 STEP_KINDS: dict[str, type[StrictModel]] = {
     "takeoff": Takeoff, "goto": Goto, "yaw": Yaw, "gimbal": Gimbal, "hold": Hold,
-    "perceive": Perceive, "land": Land, "rtl": Rtl,
+    "perceive": Perceive, "orbit": Orbit, "search": Search, "land": Land, "rtl": Rtl,
 }
 
 
@@ -154,6 +242,27 @@ def _errors(err: ValidationError, prefix: str) -> list[tuple[str, str]]:
     return out
 
 
+def _fence_problems(kind: str, step, g: GeofenceConfig) -> list[tuple[str, str]]:
+    """Orbit and search: every point they fly inside the fence (``(.field, why)``)."""
+    out = []
+    if kind in ("orbit", "search") and step.altitude_m is not None \
+            and not g.min_alt_m <= step.altitude_m <= g.max_alt_m:
+        out.append((".altitude_m", f"altitude {step.altitude_m} m outside the geofence band "
+                    f"[{g.min_alt_m}, {g.max_alt_m}] m"))
+    if kind == "orbit":
+        far = math.hypot(*step.centre_ne_m) + step.radius_m
+        if far > g.radius_m:
+            out.append((".radius_m", f"the circle reaches {far:.1f} m from home, outside the "
+                        f"geofence radius {g.radius_m} m"))
+    elif kind == "search":
+        (cn, ce), (sn, se) = step.centre_ne_m, step.size_m
+        far = max(math.hypot(cn + a * sn / 2, ce + b * se / 2) for a in (-1, 1) for b in (-1, 1))
+        if far > g.radius_m:
+            out.append((".size_m", f"the area reaches {far:.1f} m from home, outside the "
+                        f"geofence radius {g.radius_m} m"))
+    return out
+
+
 def validate_mission(data, source: str = "<mapping>",
                      lines: dict[str, int] | None = None) -> Mission:
     """A :class:`Mission` from a mapping; :class:`ConfigError` lists every problem."""
@@ -167,6 +276,7 @@ def validate_mission(data, source: str = "<mapping>",
         problems += _errors(err, "")
         head = None
     steps = []
+    index = []  # each validated step's place in the file's list
     raw_steps = data.get("steps") if isinstance(data.get("steps"), list) else []
     for i, raw in enumerate(raw_steps):
         where = f"steps[{i}]"
@@ -182,13 +292,14 @@ def validate_mission(data, source: str = "<mapping>",
             continue
         try:
             steps.append((kind, model.model_validate(args or {})))
+            index.append(i)
         except ValidationError as err:
             problems += _errors(err, f"{where}.{kind}")
     if head is not None:
         g = head.geofence
         if g.min_alt_m >= g.max_alt_m:
             problems.append(("geofence", "min_alt_m must be below max_alt_m"))
-        for i, (kind, step) in enumerate(steps):
+        for i, (kind, step) in zip(index, steps, strict=True):
             alt = step.altitude_m if kind == "takeoff" else -step.ned_m[2] \
                 if kind == "goto" else None
             if alt is not None and not g.min_alt_m <= alt <= g.max_alt_m:
@@ -197,6 +308,8 @@ def validate_mission(data, source: str = "<mapping>",
             if kind == "goto" and math.hypot(*step.ned_m[:2]) > g.radius_m:
                 problems.append((f"steps[{i}].goto.ned_m", f"outside the geofence radius "
                                  f"{g.radius_m} m"))
+            for where, why in _fence_problems(kind, step, g):
+                problems.append((f"steps[{i}].{kind}{where}", why))
         kinds = [k for k, _ in steps]
         if kinds and kinds[0] != "takeoff":
             problems.append(("steps[0]", "a mission starts with takeoff"))

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import pytest
-from companionkit import CompanionRig, FixedPolicy, RedCarDetector
+from companionkit import WORLD, CompanionRig, FixedPolicy, RedCarDetector
 
 from companion.record import RunRecorder
 from mission.runner import run_mission
@@ -50,5 +51,91 @@ def test_perceive_car_example_flies_lands_and_improves(tmp_path):
                  for line in open(files["events"])]
         assert kinds.count("step") == 6 and "proposal" in kinds and "mission_end" in kinds
         assert rec.frames_written >= 6
+    finally:
+        print(rig.close())
+
+
+@pytest.mark.sitl
+def test_orbit_example_circles_by_do_orbit_and_takes_control_back(tmp_path):
+    mission = load_mission(os.path.join(EXAMPLES, "orbit_car.yaml"))
+    (_, orbit), = [(k, s) for k, s in mission.steps if k == "orbit"]
+    rig = CompanionRig(tmp_path)
+    events, modes, track = [], [], []
+    v = rig.vehicle
+
+    def on_event(kind, data):
+        events.append(kind)
+        if kind in ("orbit_start", "orbit_end"):
+            modes.append((kind, v.tm.mode))
+        if kind == "step":
+            modes.append((data["step"], v.tm.mode))
+
+    v.on_event = on_event  # the vehicle's own events (pilot_override) too
+    v.link.listeners.append(lambda m: track.append((v.tm.mode, v.tm.pos_ned_m))
+                            if m.get_type() == "LOCAL_POSITION_NED" else None)
+    t0 = time.monotonic()
+    try:
+        v.wait_connected(30.0)
+        res = run_mission(mission, v, rig.video, RedCarDetector(), lambda name: None,
+                          on_event=on_event)
+        print(res.summary(), f"wall {time.monotonic() - t0:.1f} s")
+        assert res.completed, res.error
+        assert res.steps_done == ["takeoff", "goto", "orbit", "hold", "land"]
+        (o,) = res.orbits
+        # swept about one turn, counter-clockwise, on the asked circle
+        assert abs(math.degrees(o.swept_rad) - 360.0) < 20.0, o.summary()
+        assert o.radius_error_m < 1.0, o.summary()
+        # the autopilot flew it: ORBIT mode while circling, OFFBOARD (ours) after
+        in_orbit = [p for mode, p in track if mode == "ORBIT"]
+        assert len(in_orbit) > 50
+        assert ("orbit_end", "OFFBOARD") in modes and ("hold", "OFFBOARD") in modes
+        assert "pilot_override" not in events and v.override is None
+        # counter-clockwise seen from above: the bearing from the centre decreases
+        c = orbit.centre_ne_m
+        b = [math.atan2(p[1] - c[1], p[0] - c[0]) for p in in_orbit[-40:]]
+        steps = [math.remainder(b2 - b1, 2 * math.pi) for b1, b2 in zip(b[:-1], b[1:], strict=True)]
+        assert sum(steps) < 0
+        assert res.landed and res.disarmed
+    finally:
+        print(rig.close())
+
+
+SEARCH_CAR_NE = (28.0, 20.0)
+SEARCH_WORLD = {**WORLD, "objects": [{**WORLD["objects"][0], "pos_ne_m": list(SEARCH_CAR_NE)}]}
+
+
+@pytest.mark.sitl
+def test_search_and_perceive_example_finds_the_car_and_perceives_it(tmp_path):
+    mission = load_mission(os.path.join(EXAMPLES, "search_and_perceive.yaml"))
+    rig = CompanionRig(tmp_path, world=SEARCH_WORLD)
+    rec = RunRecorder(tmp_path / "run", "car")
+    v = rig.vehicle
+    texts = []
+    orig_say = v.say
+    v.say = lambda text, severity=6: (texts.append(text), orig_say(text, severity))
+    t0 = time.monotonic()
+    try:
+        v.wait_connected(30.0)
+        res = run_mission(mission, v, rig.video, RedCarDetector(),
+                          lambda name: FixedPolicy(-0.4, -8.0), on_event=rec.event,
+                          on_frame=lambda p, d, c: rec.frame(p, d, c))
+        print(res.summary(), f"wall {time.monotonic() - t0:.1f} s")
+        assert res.completed, res.error
+        assert res.steps_done == ["takeoff", "search", "perceive", "land"]
+        (s,) = res.searches
+        assert s.found and s.frames_detected >= 2 and s.score >= 0.5
+        # localised: the car's centre, from the search's own detections
+        assert math.dist(s.target_ned_m[:2], SEARCH_CAR_NE) < 2.5, s.summary()
+        (ap,) = res.perceive
+        # perceive took the search's car as its target (no target_ne_m in the file)
+        assert ap.outcome in ("improved", "already_confident", "not_improved"), ap.summary()
+        assert ap.initial_confidence > 0.3
+        assert math.dist(ap.target_ned_m[:2], SEARCH_CAR_NE) < 2.5, ap.summary()
+        assert any(t.startswith("SEARCH: car found") for t in texts), texts
+        assert res.landed and res.disarmed
+        rec.finish(ap)
+        kinds = [line.split('"kind": "')[1].split('"')[0]
+                 for line in open(tmp_path / "run" / "events.jsonl")]
+        assert "search_found" in kinds and kinds.count("search_detect") >= 2
     finally:
         print(rig.close())
