@@ -1,5 +1,5 @@
 # Take off, search a 30 x 30 m area north-east of home for a car (lawnmower,
-# camera 45 deg down), perceive the car the search found (no target_ne_m: the
+# camera 60 deg down), perceive the car the search found (no target_ne_m: the
 # search's localisation is the perceive step's target hint), land there.
 # Flown by tests/sitl/test_mission.py in a tiny world with one red car at
 # N 28, E 20, which the mission is not told.
@@ -10,6 +10,6 @@ steps:
   - takeoff: {altitude_m: 10}
   - search: {label: car, min_score: 0.5, confirm_frames: 2, pattern: lawnmower,
              centre_ne_m: [20, 10], size_m: [30, 30], spacing_m: 15, altitude_m: 10,
-             gimbal_pitch_deg: -45, timeout_s: 120, on_fail: abort}
+             gimbal_pitch_deg: -60, timeout_s: 120, on_fail: abort}
   - perceive: {label: car, threshold: 0.9, policy: proposed, rounds: 1, settle_s: 0.5}
   - land: {}

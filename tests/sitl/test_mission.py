@@ -124,6 +124,8 @@ def test_search_and_perceive_example_finds_the_car_and_perceives_it(tmp_path):
         assert res.steps_done == ["takeoff", "search", "perceive", "land"]
         (s,) = res.searches
         assert s.found and s.frames_detected >= 2 and s.score >= 0.5
+        # not in view from the first lane: the pattern was flown to find it
+        assert s.waypoints_done >= 2, s.summary()
         # localised: the car's centre, from the search's own detections
         assert math.dist(s.target_ned_m[:2], SEARCH_CAR_NE) < 2.5, s.summary()
         (ap,) = res.perceive
