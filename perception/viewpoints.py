@@ -161,7 +161,8 @@ def trajectory(angle_rad: float, radius_m: float, rotation_rad: float, translati
         s = total * k / (n_intermediate + 1)
         if total == 0.0:
             points.append((angle_rad, radius_m))
-        elif s <= arc:
+        elif s <= arc or radial == 0.0:  # (s may pass arc by a rounding error)
+            s = min(s, arc)
             points.append((angle_rad + math.copysign(s / radius_m, rotation_rad), radius_m))
         else:
             frac = (s - arc) / radial

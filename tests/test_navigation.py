@@ -142,3 +142,15 @@ def test_table_one_metrics():
     assert success_rate([Episode(0.5, 0.5)]) == 0.0 and improvement_rate([]) == 0.0
     with pytest.raises(ValueError):
         Episode(0.0, 0.5)
+
+
+def test_trajectory_of_a_pure_rotation_never_divides_by_the_empty_radial_leg():
+    # s = total * k / 5 can exceed the arc by a rounding error when there is no
+    # radial leg (no translation, or an approach clipped at the minimum radius)
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        r, rot = float(rng.uniform(2.0, 60.0)), float(rng.uniform(-3.0, 3.0))
+        for trans, min_r in ((0.0, 2.0), (-5.0, r)):
+            pts = trajectory(0.3, r, rot, trans, min_radius_m=min_r)
+            assert all(rr == pytest.approx(r) for _, rr in pts)
+            assert pts[-1][0] == pytest.approx(float(wrap_angle(0.3 + rot)))
