@@ -56,6 +56,9 @@ class ActiveConfig:
     budget_s: float = math.inf
     point_gimbal: bool = True
     min_radius_m: float = 3.0
+    #: a proposal whose path (arc + radial leg) is shorter than this is no move: the
+    #: vehicle stays and the initial view stands (the static policy's every proposal)
+    min_move_m: float = 0.5
     #: a detection is the tracked (or hinted) target when its box, grown by this
     #: margin, contains the target's projection
     track_margin_px: float = 10.0
@@ -253,18 +256,23 @@ class ActivePerception:
         if first.confidence >= cfg.p_thres:
             res.outcome = "already_confident"
             return
+        hint = cfg.target_hint_ned_m
         if self.track.estimate is None:
-            res.outcome = "target_not_seen"
-            res.message = f"no consistent {cfg.label} detection to localise in " \
-                          f"{cfg.initial_frames} frames"
-            return
+            if hint is None or first.box_xyxy is None:
+                res.outcome = "target_not_seen"
+                res.message = f"no consistent {cfg.label} detection to localise in " \
+                              f"{cfg.initial_frames} frames"
+                return
+            # the box at the hint's projection does not fit the size prior (cut by the
+            # frame's edge, occluded): the mission's position of the target stands in
+            self._event("localised_by_hint", target_ned_m=list(hint), box=first.box_xyxy)
         current = first
         for rnd in range(1, cfg.max_rounds + 1):
             # Phase 2
             rot, trans = self.policy.propose(current.image)
             rot, trans = float(rot), float(trans)
             res.proposals.append((rot, trans))
-            target = self.track.estimate
+            target = self.track.estimate or hint
             here = veh.tm.pos_ned_m
             wps = proposal_waypoints(target, here, rot, trans, altitude_d_m=here[2],
                                      n_intermediate=cfg.n_intermediate,
@@ -272,6 +280,13 @@ class ActivePerception:
             self._event("proposal", round=rnd, rotation_rad=round(rot, 4),
                         translation_m=round(trans, 2),
                         target_ned_m=[round(x, 2) for x in target])
+            path = [here, *(wp.pos_ned_m for wp in wps)]
+            move_m = sum(math.dist(a, b) for a, b in zip(path, path[1:], strict=False))
+            if move_m < cfg.min_move_m:
+                res.message = f"round {rnd}: the proposal moves {move_m:.2f} m " \
+                              f"(< {cfg.min_move_m} m): stayed"
+                self._event("no_move", round=rnd, move_m=round(move_m, 3))
+                break
             # Phase 3
             prefix = "" if rnd == 1 else f"r{rnd}/"
             for wp in wps:

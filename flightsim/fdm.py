@@ -234,6 +234,10 @@ class F450:
         n, e, d = self._vel
         return (n() * FT_TO_M, e() * FT_TO_M, d() * FT_TO_M)
 
+    def vel_down_fps(self) -> float:
+        """Down velocity in ft/s, unconverted (the hot path's crash check)."""
+        return self._vel[2]()
+
     def geodetic(self) -> tuple[float, float, float]:
         """``(lat_deg, lon_deg, alt_m)``, WGS-84."""
         return (self._lat(), self._lon(), self._alt() * FT_TO_M)

@@ -34,7 +34,7 @@ from .control import (
     esc_to_thrust,
     thrust_to_esc,
 )
-from .fdm import F450, MotorState
+from .fdm import F450, GEAR_HEIGHT_M, MotorState
 from .frames import Quat, Vec3, euler_to_quat
 
 
@@ -69,8 +69,19 @@ class VehicleState:
         return self.euler_rad[2]
 
 
+#: a touchdown faster than this (m/s down) wrecks the vehicle: it stays where it hit
+#: the ground, at rest (JSBSim's gear springs would otherwise bounce it skywards)
+CRASH_SPEED_M_S = 3.0
+
+
 class Simulation:
-    """One vehicle: FDM + flight controller, stepped in lockstep."""
+    """One vehicle: FDM + flight controller, stepped in lockstep.
+
+    A touchdown faster than :data:`CRASH_SPEED_M_S` (a vehicle disarmed in the
+    air after a collision, or flown into the ground) is a wreck: the vehicle is
+    placed at rest on the ground there and the FDM is no longer stepped until it
+    is armed again (``wrecked`` tells).
+    """
 
     def __init__(self, config: VehicleConfig | None = None):
         self.config = config or VehicleConfig()
@@ -92,6 +103,8 @@ class Simulation:
         self._att_target = _AttitudeTarget()
         self._rate_sp: Vec3 = (0.0, 0.0, 0.0)
         self._landed_ctl = True
+        self.wrecked = False
+        self._falling = False
         self.energy_j = 0.0
         self.pos_ctl.reset()
         self.rate_ctl.reset()
@@ -111,6 +124,7 @@ class Simulation:
         """Spin the motors up to idle; the controller runs once a setpoint is given."""
         if not self._armed:
             self._armed = True
+            self.wrecked = False
             self.pos_ctl.reset()
             self.rate_ctl.reset()
 
@@ -167,7 +181,13 @@ class Simulation:
         energy = self.energy_j
         to_esc = thrust_to_esc
         k = self._step
+        contact, vel_down_fps = fdm.ground_contact, fdm.vel_down_fps
+        crash_fps = CRASH_SPEED_M_S / 0.3048
+        falling = self._falling
         for _ in range(n):
+            if self.wrecked:
+                k += 1  # lies where it hit the ground
+                continue
             if self._armed:
                 sp = self._setpoint
                 if sp is None:
@@ -186,11 +206,26 @@ class Simulation:
                     set_motors(to_esc(f0), to_esc(f1), to_esc(f2), to_esc(f3))
             run()
             k += 1
+            if falling and (contact() or (vel_down_fps() < 0.0 and
+                                          fdm.pos_ned_m()[2] > -1.0)):
+                # hit the ground fast (this step, or bounced off it within one)
+                self._wreck()
+                falling = False
             if k % att_div == 0:
                 # motor power changes with the rate loop; sample it at the attitude rate
                 energy += power() * dt * att_div
+                falling = vel_down_fps() > crash_fps
+        self._falling = falling
         self._step = k
         self.energy_j = energy
+
+    def _wreck(self) -> None:
+        n, e, _ = self.fdm.pos_ned_m()
+        self._armed = False
+        self._setpoint = None
+        self.fdm.set_motors(0.0, 0.0, 0.0, 0.0)
+        self.fdm.place((n, e, -GEAR_HEIGHT_M), self.fdm.get_psi())
+        self.wrecked = True
 
     def advance_clock(self, n: int = 1) -> None:
         """Advance the clock ``n`` physics steps without stepping the FDM (teleport mode)."""
@@ -227,7 +262,7 @@ class Simulation:
         roll, pitch, yaw = fdm.get_phi(), fdm.get_theta(), fdm.get_psi()
         lat, lon, alt = fdm.geodetic()
         vel = fdm.vel_ned_m_s()
-        contact = fdm.ground_contact()
+        contact = fdm.ground_contact() or self.wrecked  # a wreck lies on the ground
         speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
         motors = fdm.motors()
         return VehicleState(

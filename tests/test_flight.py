@@ -158,3 +158,37 @@ def test_limits_hold_speed_tilt_climb_and_descent():
     sim.set_setpoint(Setpoint.position(s.pos_ned_m[0], 0.0, -5.0))
     sim.run_for(6.0)
     assert sim.state().vel_ned_m_s[2] == pytest.approx(1.5, abs=0.1)
+
+
+def test_disarmed_in_the_air_it_falls_and_stays_on_the_ground_as_a_wreck():
+    # JSBSim's gear springs alone bounced a 10 m/s touchdown to 80 m and on to NaN
+    sim = Simulation(VehicleConfig())
+    sim.arm()
+    sim.set_setpoint(Setpoint.position(0.0, 0.0, -6.0))
+    sim.run_for(8.0)
+    sim.disarm()
+    highest_after_impact = None
+    for _ in range(40):
+        sim.run_for(0.1)
+        s = sim.state()
+        assert all(math.isfinite(x) for x in s.pos_ned_m)
+        if sim.wrecked:
+            highest_after_impact = min(highest_after_impact or 0.0, s.pos_ned_m[2])
+    assert sim.wrecked
+    assert highest_after_impact > -0.5  # never above half a metre once it hit
+    assert s.landed and s.ground_contact and math.hypot(*s.vel_ned_m_s) == 0.0
+    # armed again, it flies again
+    sim.arm()
+    sim.set_setpoint(Setpoint.position(0.0, 0.0, -3.0))
+    sim.run_for(6.0)
+    assert not sim.wrecked and abs(sim.state().pos_ned_m[2] + 3.0) < 0.3
+
+
+def test_a_normal_landing_is_no_wreck():
+    sim = Simulation(VehicleConfig())
+    sim.arm()
+    sim.set_setpoint(Setpoint.position(0.0, 0.0, -5.0))
+    sim.run_for(6.0)
+    sim.set_setpoint(Setpoint.velocity(0.0, 0.0, 1.5))  # MPC_Z_VEL_MAX_DN
+    sim.run_for(8.0)
+    assert sim.state().landed and not sim.wrecked

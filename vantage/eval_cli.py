@@ -24,10 +24,11 @@ def setup(parser: argparse.ArgumentParser):
                    help="local worker threads, or Ray tasks")
     g.add_argument("--address", dest="ray_address", default=None,
                    help="Ray cluster address (--backend ray; default: a local Ray instance)")
-    g.add_argument("--speed-factor", type=float, default=4.0,
+    g.add_argument("--speed-factor", type=float, default=8.0,
                    help="sim time per wall time (0: as fast as the machine allows)")
-    g.add_argument("--camera-fps", type=float, default=10.0,
-                   help="camera rate in flight (the companion detects at stops)")
+    g.add_argument("--camera-fps", type=float, default=2.0,
+                   help="camera rate in flight, frames per sim second (the companion "
+                        "detects at the stops only; 30 as in the demo costs sim speed)")
     g.add_argument("--spawns-per-job", type=int, default=5)
     g.add_argument("--wind", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
                    help="steady wind, m/s NED (where the air blows to)")

@@ -69,8 +69,9 @@ class SitlEvalConfig(TeleportEvalConfig):
                                        "classification": "models/nav_classification.pt",
                                        "proposed": "models/nav_proposed.pt"}
     models: str = "models"
-    speed_factor: float = Field(4.0, ge=0, description="sim time per wall time; 0: max")
-    camera_fps: float = Field(10.0, gt=0, le=60, description="camera rate in flight")
+    speed_factor: float = Field(8.0, ge=0, description="sim time per wall time; 0: max")
+    #: the companion detects at the stops only; each frame rendered costs sim speed
+    camera_fps: float = Field(2.0, gt=0, le=60, description="camera rate in flight")
     transit_alt_m: float = Field(10.0, gt=0, description="above the tallest obstacle")
     speed_m_s: float = Field(4.0, gt=0.1, le=12)
     settle_s: float = Field(1.0, ge=0)

@@ -19,6 +19,20 @@ from companion.active import ActiveConfig, ActivePerception
 from companion.geometry import Geofence
 
 
+class SquashedBoxes(RedCarDetector):
+    """TEST DOUBLE: the red car's box at a quarter of its height (fails the size prior)."""
+
+    def detect_batch(self, images):
+        out = []
+        for dets in super().detect_batch(images):
+            out.append([])
+            for d in dets:
+                x1, y1, x2, y2 = d.box_xyxy
+                cy, h = (y1 + y2) / 2, (y2 - y1) / 8
+                out[-1].append(type(d)(d.label, d.score, (x1, cy - h, x2, cy + h)))
+        return out
+
+
 @pytest.mark.sitl
 def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
     rig = CompanionRig(tmp_path)
@@ -55,6 +69,24 @@ def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
         assert res.outcome == "improved"
         assert res.best.image is not None and res.best.image.shape == (240, 420, 3)
         assert [k for k, _ in events].count("detect") >= 6
+
+        # a proposal that does not move (the static policy's): the vehicle stays, and
+        # the initial view stands (hovering and looking again is no improvement)
+        here = veh.tm.pos_ned_m
+        res = ActivePerception(veh, video, RedCarDetector(), FixedPolicy(0.0, 0.0), cfg).run()
+        assert [v.name for v in res.views] == ["initial"] and res.outcome == "not_improved"
+        assert "stayed" in res.message and math.dist(veh.tm.pos_ned_m, here) < 0.5
+
+        # a box that does not fit the size prior (here: a quarter of its height) is not
+        # localised; with the mission's position of the target as a hint, it still flies
+        events.clear()
+        cfg_hint = ActiveConfig(label="car", settle_s=0.5, arrive_tol_m=0.8,
+                                target_hint_ned_m=(*CAR_NE, -0.75), n_intermediate=1,
+                                geofence=cfg.geofence)
+        res = ActivePerception(veh, video, SquashedBoxes(), FixedPolicy(0.2, 0.0), cfg_hint,
+                               on_event=lambda k, d: events.append((k, d))).run()
+        assert "localised_by_hint" in [k for k, _ in events], res.summary()
+        assert [v.name for v in res.views] == ["initial", "a1", "end"], res.summary()
 
         # a ground station switches to Hold: the companion yields
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.gcs_port}", source_system=255,

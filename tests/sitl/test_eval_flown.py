@@ -40,10 +40,12 @@ def test_flown_evaluation_of_two_spawns_reports_every_episode(tmp_path):
             assert r["status"] in STATUSES, r
             if r["status"] == "ok":
                 assert 0 < r["initial"] <= r["final"] <= 1  # the best view is kept
-                assert r["energy_j"] > 0 and r["time_s"] > 0 and r["track"]
-        # the static policy does not move the vehicle; the network does
+                assert r["energy_j"] > 0 and r["time_s"] > 0
+                assert r["track"] or r["path_m"] < 1.0  # a run that moved has its track
+        # the static policy does not move the vehicle, so its initial view stands
         if name == "static":
-            assert all(r.get("path_m", 0) < 3.0 for r in recs if r["status"] == "ok")
+            assert all(r["path_m"] < 1.0 and r["final"] == r["initial"]
+                       for r in recs if r["status"] == "ok"), recs
     assert set(result["flown_minus_teleport"]) == {"static", "proposed"}
     for f in ("sitl.md", "sitl_episodes.csv", "sitl_table.png", "sitl_success_vs_initial.png"):
         assert (out / f).stat().st_size > 0, f
