@@ -82,13 +82,31 @@ def test_fly_all_retries_errors_once_and_counts_what_fails_twice():
     assert len(calls) == 2 and sorted(calls[1]) == [(0, "proposed"), (2, "static")]
     assert recs[(0, "proposed")]["status"] == "failed"
     assert "twice" in recs[(0, "proposed")]["message"]
-    assert recs[(2, "static")]["status"] == "ok" and recs[(2, "static")]["attempt"] == "retry"
+    assert recs[(2, "static")]["status"] == "ok" and recs[(2, "static")]["attempt"] == 2
     assert recs[(1, "static")]["status"] == "spawn_blocked"
     assert all(r["teleport_initial"] == SPAWNS[ep]["initial"] for (ep, _), r in recs.items())
     # failed twice counts as a failure in the table; blocked spawns are left out
     eps = [e for e in (ev._episode(recs[(ep, "proposed")]) for ep in range(3)) if e]
     t = summarize(eps)
     assert t["episodes"] == 2 and t["failed"] == 1 and t["success_rate"] == 0.5
+
+
+def test_items_left_unflown_by_collisions_are_flown_in_later_rounds_not_failed():
+    # each round, the first item of every job collides and ends its job
+    def runner(jobs, c, out, progress=None):
+        res = []
+        for j in jobs:
+            recs = [{**ev._item_keys(it), **ev._from_perceive(perceive("crash"))}
+                    if k == 0 else {**ev._item_keys(it), "status": "not_run", "message": ""}
+                    for k, it in enumerate(j["items"])]
+            res.append({"id": j["id"], "records": recs, "wall_s": 1.0, "error": ""})
+        return res
+
+    names = ["static", "random", "classification", "proposed"]
+    recs = ev.fly_all(ev.SitlEvalConfig(spawns_per_job=3), SPAWNS[:1], PLANS[:1], names, None,
+                      runner=runner)
+    assert [recs[(0, n)]["status"] for n in names] == ["collision"] * 4
+    assert [recs[(0, n)]["attempt"] for n in names] == [1, 2, 3, 4]
 
 
 def test_fly_all_refuses_a_runner_that_loses_items():
@@ -166,7 +184,7 @@ def test_a_job_that_raises_is_a_failed_job_with_every_item_reported(monkeypatch,
 
 
 def test_report_has_the_table_the_counts_and_the_teleport_difference():
-    recs = {n: [{**ev._from_perceive(perceive()), "episode": 0, "policy": n, "attempt": "try1",
+    recs = {n: [{**ev._from_perceive(perceive()), "episode": 0, "policy": n, "attempt": 1,
                  "teleport_initial": 0.5}] for n in ("static", "proposed")}
     table = {n: summarize([ev._episode(r[0])]) for n, r in recs.items()}
     c = ev.SitlEvalConfig()

@@ -61,7 +61,6 @@ from vantage.procs import json_lines, start_companion, start_sim, stop
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
 POLICIES = ("static", "random", "classification", "proposed", "proposed_multi")
-RETRYABLE = ("error", "not_run")
 
 
 class SitlEvalConfig(TeleportEvalConfig):
@@ -234,7 +233,7 @@ def run_job(job: dict, out: str) -> dict:
         if k < len(perceived):
             rec.update(_from_perceive(perceived[k]))
             rec["track"] = tracks[k] if k < len(tracks) else []
-        elif k == len(perceived):
+        elif k == len(perceived) and not (perceived and perceived[-1]["outcome"] == "crash"):
             why = error or (mission["error"] if mission else "") or "no result"
             if "VehicleCrashed" in why:
                 why = f"collision in transit to the spawn: {why}"
@@ -395,24 +394,35 @@ def _run_ray(jobs: list[dict], cfg: SitlEvalConfig, out: Path, progress=None) ->
 
 def fly_all(cfg: SitlEvalConfig, spawn_list: list[dict], plans: list[dict], names: list[str],
             out: Path, progress=None, runner=None) -> dict[tuple[int, str], dict]:
-    """Every (episode, policy) flown, with a status: errors and items a failure
-    left unflown are retried once in fresh jobs; what fails twice is ``failed``."""
+    """Every (episode, policy) flown, with a status. An item a collision or an error
+    earlier in its job left unflown (``not_run``) goes into the next round's jobs
+    until it is flown; an item that ended in an ``error`` is tried once more, and
+    what errs twice is ``failed``. Each round flies or errs at least the first item
+    of every job, so the rounds end."""
     runner = runner or run_jobs
-    items = [(ep, pol) for ep in range(len(spawn_list)) for pol in names]
+    pending = [(ep, pol) for ep in range(len(spawn_list)) for pol in names]
     records: dict[tuple[int, str], dict] = {}
-    for attempt in ("try1", "retry"):
-        jobs = make_jobs(cfg, spawn_list, plans, items, attempt)
+    errors: dict[tuple[int, str], int] = {}
+    rnd = 1
+    while pending:
+        jobs = make_jobs(cfg, spawn_list, plans, pending, "try1" if rnd == 1 else f"r{rnd}")
         for res in runner(jobs, cfg, out, progress):
             for rec in res["records"]:
-                rec["attempt"] = attempt
-                records[(rec["episode"], rec["policy"])] = rec
-        items = [k for k, r in records.items() if r["status"] in RETRYABLE]
-        if not items:
-            break
+                key = (rec["episode"], rec["policy"])
+                rec["attempt"] = rnd
+                if rec["status"] == "error":
+                    errors[key] = errors.get(key, 0) + 1
+                    rec["errors"] = errors[key]
+                records[key] = rec
+        asked = [(it["episode"], it["policy"]) for j in jobs for it in j["items"]]
+        pending = [k for k in asked if k in records and
+                   (records[k]["status"] == "not_run" or
+                    (records[k]["status"] == "error" and errors[k] < 2))]
+        rnd += 1
     for (ep, _), rec in records.items():
         rec["teleport_initial"] = spawn_list[ep]["initial"]
-        if rec["status"] in RETRYABLE:
-            rec["message"] = f"{rec['status']} twice: {rec.get('message', '')}"
+        if rec["status"] == "error":
+            rec["message"] = f"error twice: {rec.get('message', '')}"
             rec["status"] = "failed"  # counted as a failed episode
     missing = [k for k in ((ep, n) for ep in range(len(spawn_list)) for n in names)
                if k not in records]
@@ -462,7 +472,10 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
     teleport_eps = {}
     for n in names:
         if n != "proposed_multi":
-            teleport_eps[n] = run_episodes(cfg, detector, teleport_policies[n], spawn_list)
+            bar = tqdm(total=len(spawn_list), desc=f"teleport {n}", disable=not progress)
+            teleport_eps[n] = run_episodes(cfg, detector, teleport_policies[n], spawn_list,
+                                           progress=bar)
+            bar.close()
     del detector
     bar = tqdm(total=len(spawn_list) * len(names), desc="flown", unit="ep",
                disable=not progress)
@@ -485,7 +498,7 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
         table[n] = summarize(eps, cfg.p_thres, cfg.seed)
         counts[n] = {s: sum(r["status"] == s for r in recs)
                      for s in ("ok", "collision", "failed", "not_triggered", "spawn_blocked")}
-        counts[n]["retried"] = sum(r["attempt"] == "retry" for r in recs)
+        counts[n]["retried"] = sum(r["attempt"] > 1 for r in recs)
     teleport = {n: summarize(e, cfg.p_thres, cfg.seed) for n, e in teleport_eps.items()}
     wall = time.monotonic() - t_start
     result = {"mode": "sitl", "config": cfg.model_dump(mode="json"), "table": table,
@@ -616,9 +629,26 @@ def config_from_args(args) -> SitlEvalConfig:
 
 
 def run_cli(args) -> int:
+    import signal
+
+    from vantage.procs import stop_all
+
     cfg = config_from_args(args)
-    result = evaluate(cfg, args.out, progress=not args.no_progress,
-                      command="vantage " + " ".join(sys.argv[1:]))
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        result = evaluate(cfg, args.out, progress=not args.no_progress,
+                          command="vantage " + " ".join(sys.argv[1:]))
+    except KeyboardInterrupt:
+        stop_all()  # no sim or companion left behind; finished jobs resume on a rerun
+        print(f"vantage eval: interrupted; rerun the same command to resume (finished jobs "
+              f"are in {Path(args.out) / 'jobs'})", file=sys.stderr)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, old)
     print(report_markdown(result))
     print(f"written: {Path(args.out) / 'sitl.json'}, sitl.md, sitl_episodes.csv, "
           f"sitl_table.png, sitl_success_vs_initial.png, sitl_tracks.png; per job: "

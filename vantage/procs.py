@@ -17,6 +17,7 @@ from pathlib import Path
 from vantage.net import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
+_LIVE: set[subprocess.Popen] = set()  # every child started here and not yet stopped
 
 
 def _env() -> dict:
@@ -37,22 +38,26 @@ def start_sim(world: str, world_seed: int, log_path: Path, speed_factor: float =
              "--video-port", str(video), "--headless", *(extra or [])],
             cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
             env=_env())
+    _LIVE.add(proc)
     return proc, api, video
 
 
 def start_companion(api: int, video: int, models: str | Path, mission: str | Path,
                     out: str | Path, extra: list[str] | None = None) -> subprocess.Popen:
     """``vantage companion --mission FILE`` on the sim's ports, output piped (text)."""
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [sys.executable, "-m", "vantage.cli", "companion", "--connect",
          f"udpin:127.0.0.1:{api}", "--video", str(video), "--models", str(models),
          "--mission", str(mission), "--out", str(out), *(extra or [])],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True, env=_env())
+    _LIVE.add(proc)
+    return proc
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> None:
     """End ``proc`` and its process group: ``sig``, then SIGKILL after ``wait_s``."""
+    _LIVE.discard(proc)
     if proc.poll() is not None:
         return
     try:
@@ -63,6 +68,13 @@ def stop(proc: subprocess.Popen, sig=signal.SIGTERM, wait_s: float = 10.0) -> No
         proc.wait(5)
     except ProcessLookupError:
         pass
+
+
+def stop_all() -> None:
+    """Stop every child still running (an interrupted evaluation leaves none behind:
+    they run in their own sessions, so a terminal's Ctrl-C does not reach them)."""
+    for proc in list(_LIVE):
+        stop(proc, wait_s=5.0)
 
 
 def json_lines(text: str) -> list[dict]:
