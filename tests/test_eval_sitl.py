@@ -76,9 +76,14 @@ def test_fly_all_retries_errors_once_and_counts_what_fails_twice():
                 else:
                     recs.append({**ev._item_keys(it), **ev._from_perceive(perceive())})
             out_.append({"id": j["id"], "records": recs, "wall_s": 1.0, "error": ""})
+            if progress is not None:
+                progress(out_[-1])
         return out_
 
-    recs = ev.fly_all(cfg(), SPAWNS, PLANS, ["static", "proposed"], None, runner=runner)
+    settled = []
+    recs = ev.fly_all(cfg(), SPAWNS, PLANS, ["static", "proposed"], None,
+                      lambda res, n: settled.append(n), runner=runner)
+    assert sum(settled) == 6  # the bar counts each item once, when its status is final
     assert len(calls) == 2 and sorted(calls[1]) == [(0, "proposed"), (2, "static")]
     assert recs[(0, "proposed")]["status"] == "failed"
     assert "twice" in recs[(0, "proposed")]["message"]

@@ -93,7 +93,8 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
                         f"{pre}confidence": f"{p['initial_confidence']:.4f} -> "
                                             f"{p['final_confidence']:.4f}",
                         f"{pre}best_view": p["best_view"], f"{pre}proposals": p["proposals"],
-                        f"{pre}path_m": p["distance_m"], f"{pre}sim_time_s": p["sim_time_s"]})
+                        f"{pre}path_m": p["distance_m"], f"{pre}sim_time_s": p["sim_time_s"],
+                        f"{pre}energy_j": p["energy_j"]})
     summary.update(files)
     summary["logs"] = f"{out / 'sim.log'}, {out / 'companion.log'}"
     return summary

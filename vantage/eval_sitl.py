@@ -294,7 +294,8 @@ def _tracks(run: Path, n: int) -> list[list]:
 
 
 def run_jobs(jobs: list[dict], cfg: SitlEvalConfig, out: Path, progress=None) -> list[dict]:
-    """Every job's result, in the order given (local threads or Ray tasks)."""
+    """Every job's result, in the order given (local threads or Ray tasks);
+    ``progress(result)`` as each job ends."""
     if not jobs:
         return []
     if cfg.backend == "ray":
@@ -404,9 +405,17 @@ def fly_all(cfg: SitlEvalConfig, spawn_list: list[dict], plans: list[dict], name
     records: dict[tuple[int, str], dict] = {}
     errors: dict[tuple[int, str], int] = {}
     rnd = 1
+
+    def settled(res: dict) -> None:
+        """``progress(res, n)``: the job's items that got their final status."""
+        n = sum(r["status"] not in ("not_run", "error") or
+                (r["status"] == "error" and errors.get((r["episode"], r["policy"]), 0) >= 1)
+                for r in res["records"])
+        progress(res, n)
+
     while pending:
         jobs = make_jobs(cfg, spawn_list, plans, pending, "try1" if rnd == 1 else f"r{rnd}")
-        for res in runner(jobs, cfg, out, progress):
+        for res in runner(jobs, cfg, out, settled if progress is not None else None):
             for rec in res["records"]:
                 key = (rec["episode"], rec["policy"])
                 rec["attempt"] = rnd
@@ -481,10 +490,8 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
                disable=not progress)
     job_log: list[dict] = []
 
-    def done(res: dict) -> None:
-        if bar.n + len(res["records"]) > bar.total:  # retries
-            bar.total = bar.n + len(res["records"])
-        bar.update(len(res["records"]))
+    def done(res: dict, settled: int) -> None:
+        bar.update(settled)  # items with their final status (re-queued ones come later)
         job_log.append({"id": res["id"], "wall_s": res["wall_s"], "error": res["error"],
                         "cached": res.get("cached", False)})
 

@@ -25,16 +25,17 @@ def _env() -> dict:
 
 
 def start_sim(world: str, world_seed: int, log_path: Path, speed_factor: float = 2.0,
-              extra: list[str] | None = None) -> tuple[subprocess.Popen, int, int]:
+              extra: list[str] | None = None,
+              gcs_target: int = 0) -> tuple[subprocess.Popen, int, int]:
     """``vantage sim --world ... --headless`` sending the API link and the camera to
-    two free ports; returns (process, api_port, video_port). Its output goes to
-    ``log_path``."""
+    two free ports (and the GCS link to ``gcs_target``, 0: none); returns (process,
+    api_port, video_port). Its output goes to ``log_path``."""
     api, video = free_udp_port(), free_udp_port()
     with open(log_path, "w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--world-seed",
              str(world_seed), "--speed-factor", str(speed_factor), "--api-port", "0",
-             "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
+             "--gcs-port", "0", "--api-target", str(api), "--gcs-target", str(gcs_target),
              "--video-port", str(video), "--headless", *(extra or [])],
             cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
             env=_env())

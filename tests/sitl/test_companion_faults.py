@@ -100,3 +100,79 @@ def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
         link.close()
         stall.close()
         print(stop_proc(proc))
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameters(tmp_path):
+    """``vantage companion`` (the shipped models) flies the demo mission; it is
+    killed (SIGKILL) once it is flying Phase 3's arc. The vehicle's own failsafe:
+    offboard loss -> Hold at once, then COM_OBL_RC_ACT = 4 (Land) after
+    COM_FAIL_ACT_T, landed and disarmed, no collision."""
+    import json
+    import signal
+    from pathlib import Path
+
+    from pymavlink import mavutil
+
+    from flightsim.mavlink_units import int32_to_param_float
+    from vantage.procs import REPO, start_companion, stop
+    from vantage.procs import start_sim as start_sim_proc
+
+    if not (REPO / "models" / "nav_proposed.pt").exists():
+        pytest.skip("needs the shipped models (make models nav-models)")
+    gcs_port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
+                                     source_component=190, dialect="common")
+    sim, api, video = start_sim_proc("eval", 0, tmp_path / "sim.log", 2.0,
+                                     gcs_target=gcs_port)
+    comp = None
+    try:
+        assert gcs.wait_heartbeat(timeout=60) is not None
+        int32 = mavutil.mavlink.MAV_PARAM_TYPE_INT32
+        real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        # PX4 carries INT32 parameters bytewise in the float field
+        for name, wire, kind in (("COM_OBL_RC_ACT", int32_to_param_float(4), int32),
+                                 ("COM_FAIL_ACT_T", 2.0, real32)):
+            gcs.mav.param_set_send(1, 1, name.encode(), wire, kind)
+            ack = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            assert ack is not None and ack.param_id == name and ack.param_value == wire, ack
+        comp = start_companion(api, video, REPO / "models",
+                               REPO / "mission" / "examples" / "demo.yaml", tmp_path / "run")
+        events = Path(tmp_path / "run" / "events.jsonl")
+        deadline = time.monotonic() + 240
+        mid_arc = False
+        while time.monotonic() < deadline and not mid_arc and comp.poll() is None:
+            time.sleep(0.2)
+            while gcs.recv_match(blocking=False) is not None:
+                pass  # only what the vehicle says after the kill is read below
+            if events.exists():
+                mid_arc = any(json.loads(x).get("kind") == "goto" and
+                              json.loads(x).get("waypoint") == "a2"
+                              for x in events.read_text().splitlines() if x.strip())
+        assert mid_arc, "the companion never flew Phase 3"
+        os.killpg(comp.pid, signal.SIGKILL)
+        comp.wait(10)
+        modes, texts, armed = [], [], True
+        end = time.monotonic() + 90
+        while time.monotonic() < end and armed:
+            m = gcs.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=1)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            elif m.get_srcComponent() == 1:
+                mode = mavutil.mode_string_v10(m)
+                if not modes or modes[-1] != mode:
+                    modes.append(mode)
+                armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        print(modes, texts)
+        assert modes[0] == "OFFBOARD" and "LOITER" in modes[1], modes  # Hold is AUTO.LOITER
+        assert modes[-1] == "LAND" and not armed, (modes, armed)
+        assert any("offboard control lost" in t for t in texts), texts
+        assert not any("collision" in t.lower() for t in texts), texts
+    finally:
+        if comp is not None:
+            stop(comp, signal.SIGKILL)
+        stop(sim)
+        gcs.close()

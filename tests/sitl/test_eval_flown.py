@@ -70,8 +70,10 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
-    recs = ev.fly_all(cfg, spawn_list, plans, ["static", "random"], tmp_path, seen.append)
-    assert len(seen) >= 1 and all(not r.get("cached") for r in seen)
+    recs = ev.fly_all(cfg, spawn_list, plans, ["static", "random"], tmp_path,
+                      lambda res, settled: seen.append((res, settled)))
+    assert len(seen) >= 1 and all(not r.get("cached") for r, _ in seen)
+    assert sum(n for _, n in seen) == 2  # both items settled
     assert set(recs) == {(0, "static"), (0, "random")}
     for rec in recs.values():
         assert rec["status"] in STATUSES, rec
