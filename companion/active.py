@@ -54,6 +54,9 @@ class ActiveConfig:
     max_rounds: int = 1
     budget_m: float = math.inf
     budget_s: float = math.inf
+    #: electrical energy the run may draw (BATTERY_STATUS.energy_consumed), J; an
+    #: autopilot that does not report it leaves this budget unchecked (logged once)
+    budget_j: float = math.inf
     point_gimbal: bool = True
     min_radius_m: float = 3.0
     #: a proposal whose path (arc + radial leg) is shorter than this is no move: the
@@ -151,6 +154,8 @@ class ActivePerception:
         self.height_m = SIZE_PRIOR_HEIGHT_M.get(self.cfg.label, 1.5)
         self._last_pos = None
         self.distance_m = 0.0
+        self._e0_j: float | None = None
+        self._warned_energy = False
 
     # ------------------------------------------------------------ helpers
 
@@ -223,7 +228,7 @@ class ActivePerception:
         cfg = self.cfg
         veh = self.vehicle
         t0_us = veh.tm.time_us
-        e0 = veh.tm.energy_consumed_j
+        e0 = self._e0_j = veh.tm.energy_consumed_j
         self._last_pos = veh.tm.pos_ned_m
         res = ActiveResult(cfg.label, "not_improved", None, None)
         try:
@@ -348,4 +353,13 @@ class ActivePerception:
             return f"distance budget {self.cfg.budget_m} m spent"
         if (self.vehicle.tm.time_us - t0_us) / 1e6 > self.cfg.budget_s:
             return f"time budget {self.cfg.budget_s} s spent"
+        if math.isfinite(self.cfg.budget_j):
+            e = self.vehicle.tm.energy_consumed_j
+            if e is None or self._e0_j is None:
+                if not self._warned_energy:
+                    log.warning("energy budget not checked: the autopilot reports no "
+                                "BATTERY_STATUS.energy_consumed")
+                    self._warned_energy = True
+            elif e - self._e0_j > self.cfg.budget_j:
+                return f"energy budget {self.cfg.budget_j:g} J spent"
         return ""

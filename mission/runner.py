@@ -108,12 +108,16 @@ def _hold(ctx: MissionContext, s) -> None:
 def _perceive(ctx: MissionContext, s) -> None:
     g = ctx.mission.geofence
     cfg = ActiveConfig(label=s.label, p_thres=s.threshold, max_rounds=s.rounds,
-                       budget_m=s.budget_m, budget_s=s.budget_s, settle_s=s.settle_s,
+                       budget_m=s.budget_m, budget_s=s.budget_s,
+                       budget_j=s.budget_j, settle_s=s.settle_s,
                        initial_frames=s.initial_frames,
                        geofence=Geofence(g.radius_m, g.min_alt_m, g.max_alt_m),
                        target_hint_ned_m=ctx.found_ned_m.get(s.label) if s.target_ne_m is None
                        else (*s.target_ne_m, -SIZE_PRIOR_HEIGHT_M.get(s.label, 1.5) / 2))
-    ap = ActivePerception(ctx.vehicle, ctx.video, ctx.detector, ctx.policy_for(s.policy), cfg,
+    policy = ctx.policy_for(s.policy)
+    if s.seed is not None and hasattr(policy, "reseed"):
+        policy.reseed(s.seed)  # the random policy: this run's draws from its own seed
+    ap = ActivePerception(ctx.vehicle, ctx.video, ctx.detector, policy, cfg,
                           on_event=ctx.on_event, on_frame=ctx.on_frame)
     res = ap.run()
     ctx.result.perceive.append(res)

@@ -20,7 +20,7 @@
 
 Steps: ``takeoff`` (altitude_m), ``goto`` (ned_m, yaw_deg, tolerance_m, timeout_s),
 ``yaw`` (deg), ``gimbal`` (pitch_deg), ``hold`` (seconds), ``perceive`` (label,
-threshold, policy, rounds, budget_m, budget_s, settle_s, initial_frames,
+threshold, policy, rounds, budget_m, budget_s, budget_j, settle_s, initial_frames, seed,
 target_ne_m), ``orbit`` (centre_ne_m, radius_m, speed_m_s, turns | seconds,
 direction, altitude_m, point_gimbal, timeout_s: MAV_CMD_DO_ORBIT, front to the
 centre), ``search`` (label, min_score, confirm_frames, pattern, centre_ne_m,
@@ -84,8 +84,10 @@ class Perceive(StrictModel):
     rounds: int = Field(1, ge=1, le=10)
     budget_m: float = Field(math.inf, gt=0)
     budget_s: float = Field(math.inf, gt=0)
+    budget_j: float = Field(math.inf, gt=0, description="electrical energy the run may draw")
     settle_s: float = Field(1.0, ge=0, le=30)
     initial_frames: int = Field(3, ge=1, le=100)
+    seed: int | None = Field(None, ge=0, description="the random policy's seed for this run")
     target_ne_m: tuple[float, float] | None = Field(
         None, description="rough position of the object of interest (local NED, m)")
 

@@ -135,6 +135,11 @@ class RandomPolicy(Policy):
 
     def __init__(self, normalizer: LabelNormalizer, seed: int = 0):
         self.n = normalizer
+        self.reseed(seed)
+
+    def reseed(self, seed: int) -> None:
+        """Start the draws again from ``seed`` (a mission's perceive step sets one per
+        run, so each run's proposal depends on its seed, not on the runs before it)."""
         self.rng = np.random.default_rng(seed)
 
     def propose(self, image):

@@ -55,6 +55,10 @@ def test_job_mission_is_a_valid_mission_that_skips_blocked_spawns():
     assert [(p.policy, p.rounds, p.initial_frames) for p in per] == \
         [("static", 1, 1), ("proposed", c.multi_rounds, 1)]
     assert per[0].target_ne_m == (1.0, 2.0)
+    # each episode's random draws come from its own seed (not its place in the job)
+    assert [p.seed for p in per] == [0, 0] and \
+        ev.job_mission(ev.make_jobs(c, SPAWNS, PLANS, [(2, "static")], "t")[0]) \
+        ["steps"][-1]["perceive"]["seed"] == 2
 
 
 def test_fly_all_retries_errors_once_and_counts_what_fails_twice():

@@ -25,7 +25,7 @@ def test_every_problem_is_reported_with_line_and_field(tmp_path):
                    "  - takeoff: {altitude_m: 0.5}\n"
                    "  - goto:\n      ned_m: [1, 2, 5]\n"
                    "  - fly: {x: 1}\n"
-                   "  - perceive: {threshold: 1.5, colour: red}\n")
+                   "  - perceive: {threshold: 1.5, colour: red, budget_j: -5}\n")
     with pytest.raises(ConfigError) as err:
         load_mission(bad)
     text = str(err.value)
@@ -37,7 +37,8 @@ def test_every_problem_is_reported_with_line_and_field(tmp_path):
     assert "steps[2].fly: line 7: unknown step kind" in text
     assert "steps[3].perceive.threshold: line 8:" in text
     assert "steps[3].perceive.colour: line 8: Extra inputs" in text
-    assert len(lines) == 6
+    assert "steps[3].perceive.budget_j: line 8: Input should be greater than 0" in text
+    assert len(lines) == 7
 
 
 def test_geofence_and_order_checked_before_flight():

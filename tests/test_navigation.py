@@ -110,6 +110,13 @@ def test_policies_propose_in_range():
     assert StaticPolicy().propose(image) == (0.0, 0.0)
     a = [RandomPolicy(n, seed=3).propose(image) for _ in range(2)]
     assert a[0] == a[1]
+    # reseeded, a draw depends on its seed only, not on the draws before it
+    pol = RandomPolicy(n, seed=0)
+    pol.propose(image)
+    pol.reseed(3)
+    assert pol.propose(image) == a[0]
+    pol.reseed(4)
+    assert pol.propose(image) != a[0]
 
 
 @pytest.mark.slow

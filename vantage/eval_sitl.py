@@ -145,7 +145,7 @@ def make_jobs(cfg: SitlEvalConfig, spawn_list: list[dict], plans: list[dict],
                 "models": str(Path(cfg.models).resolve()), "threads": cfg.threads,
                 "timeout_s": cfg.job_timeout_s, "mission": mission_header(cfg, plans),
                 "perceive": {"threshold": cfg.p_thres, "settle_s": cfg.settle_s,
-                             "multi_rounds": cfg.multi_rounds}})
+                             "multi_rounds": cfg.multi_rounds, "seed": cfg.seed}})
     return jobs
 
 
@@ -183,7 +183,10 @@ def job_mission(job: dict) -> dict:
                           "threshold": p["threshold"], "settle_s": p["settle_s"],
                           "initial_frames": 1,  # one look at the spawn, as teleported
                           "policy": "proposed" if multi else it["policy"],
-                          "rounds": p["multi_rounds"] if multi else 1}}]
+                          "rounds": p["multi_rounds"] if multi else 1,
+                          # the random policy draws from the episode's own seed, not
+                          # from its place in the job (each companion starts afresh)
+                          "seed": p["seed"] * 100_003 + it["episode"]}}]
     return {"name": job["id"], **head, "steps": steps}
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import pytest
 from companionkit import CAR_NE, CompanionRig, FixedPolicy, RedCarDetector
@@ -87,6 +88,15 @@ def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
                                on_event=lambda k, d: events.append((k, d))).run()
         assert "localised_by_hint" in [k for k, _ in events], res.summary()
         assert [v.name for v in res.views] == ["initial", "a1", "end"], res.summary()
+
+        # an energy budget (BATTERY_STATUS.energy_consumed): a hovering F450 draws
+        # ~200 W, so 50 J is spent before a1 is reached; the run ends after it
+        assert veh.request_rate("BATTERY_STATUS", 5.0)
+        veh.wait_until(lambda: veh.tm.energy_consumed_j is not None, 5.0, "BATTERY_STATUS")
+        res = ActivePerception(veh, video, RedCarDetector(), FixedPolicy(-0.3, 0.0),
+                               replace(cfg, budget_j=50.0)).run()
+        assert [v.name for v in res.views] == ["initial", "a1"], res.summary()
+        assert "energy budget 50 J spent" in res.message and res.energy_j > 50, res.summary()
 
         # a ground station switches to Hold: the companion yields
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.gcs_port}", source_system=255,
