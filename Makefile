@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean models nav-models table1
+.PHONY: demo test lint bench venv clean models nav-models table1 table1-flown
 
 $(STAMP): requirements.txt requirements-dev.txt setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,11 @@ nav-models: $(STAMP)
 # The paper's Table I in teleport mode on the evaluation worlds (~5 min)
 table1: $(STAMP)
 	$(BIN)/vantage eval --mode teleport --episodes 100 --out out/eval
+
+# Table I flown: every episode through vantage sim + vantage companion processes
+# (~20 min on 2 cores, a job per core; docs/table1_flown.md)
+table1-flown: $(STAMP)
+	$(BIN)/vantage eval --mode sitl --episodes 100 --out out/eval_sitl
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

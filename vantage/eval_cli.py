@@ -18,8 +18,10 @@ def setup(parser: argparse.ArgumentParser):
         "flown (--mode sitl)",
         "each (spawn, policy) is flown by vantage sim + vantage companion processes; "
         "spawns of one world, a few at a time, make a job (one sim, one companion)")
-    g.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
-                   help="jobs at once (each runs a sim and a companion; default cores/2)")
+    # a job (sim at speed factor 8 + companion) keeps ~0.8 of a core busy: on 2 cores,
+    # 100 x 4 episodes took 30.5 min with 1 worker and 18.3 min with 2 (16 Dec)
+    g.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 2),
+                   help="jobs at once (each runs a sim and a companion; default: one per core)")
     g.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="local worker threads, or Ray tasks")
     g.add_argument("--address", dest="ray_address", default=None,
