@@ -40,7 +40,7 @@ class TeleportEvalConfig(StrictModel):
     min_radius_m: float = 4.0
     max_radius_m: float = 60.0
     max_spawn_tries: int = Field(200, ge=1)
-    seed: int = 0
+    seed: int = Field(0, ge=0, description="spawns and the random policy")
     checkpoint: str = "models/ssd_vgg.pt"
     policies: dict[str, str | None] = {"static": None, "random": None,
                                        "classification": "models/nav_classification.pt",

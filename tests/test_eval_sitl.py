@@ -225,3 +225,6 @@ def test_bad_flags_are_one_clear_error():
     args.workers, args.wind = 1, [0.0, 99.0, 0.0]
     with pytest.raises(ConfigError):
         ev.config_from_args(args)
+    args.wind, args.seed = None, -1  # a seed numpy cannot take, named before anything runs
+    with pytest.raises(ConfigError, match="seed: Input should be greater than or equal to 0"):
+        ev.config_from_args(args)
