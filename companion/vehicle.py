@@ -166,6 +166,10 @@ class SetpointStreamer:
         self._thread: threading.Thread | None = None
         self.sent = 0
         self.last_sent_wall: float | None = None
+        #: each set() is a new generation; ``sends`` holds (generation, wall time)
+        #: of the recent setpoints, so a caller can tell when its set() went out
+        self.generation = 0
+        self.sends: deque[tuple[int, float]] = deque(maxlen=4096)
 
     @property
     def running(self) -> bool:
@@ -181,6 +185,7 @@ class SetpointStreamer:
                 self.carrot_ned_m = g
             self.yaw_rad = yaw_rad
             self.look_at_ned_m = None if look_at_ned_m is None else tuple(look_at_ned_m)
+            self.generation += 1
 
     def start(self) -> None:
         if self.goal_ned_m is None:
@@ -199,8 +204,9 @@ class SetpointStreamer:
             t.join(timeout=2.0)
         self._thread = None
 
-    def _step(self) -> tuple[tuple[float, float, float], float]:
+    def _step(self) -> tuple[tuple[float, float, float], float, int]:
         with self._lock:
+            generation = self.generation
             goal, carrot = self.goal_ned_m, self.carrot_ned_m
             now = self.tm.time_us
             dt = 0.0 if self._last_time_us is None else max(0.0, (now - self._last_time_us) / 1e6)
@@ -221,16 +227,17 @@ class SetpointStreamer:
                     yaw = math.atan2(de, dn)
             if yaw is None:
                 yaw = self.tm.yaw_rad
-            return carrot, yaw
+            return carrot, yaw, generation
 
     def send_once(self) -> None:
-        (n, e, d), yaw = self._step()
+        (n, e, d), yaw, generation = self._step()
         self.link.send("set_position_target_local_ned", self.tm.time_us // 1000 & 0xFFFFFFFF,
                        self.link.target_system, self.link.target_component,
                        mavlink.MAV_FRAME_LOCAL_NED, POS_YAW_MASK, n, e, d, 0, 0, 0, 0, 0, 0,
                        yaw, 0)
         self.sent += 1
         self.last_sent_wall = time.monotonic()
+        self.sends.append((generation, self.last_sent_wall))
 
     def _loop(self) -> None:
         period = 1.0 / self.rate_hz

@@ -202,6 +202,29 @@ def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
         s.set((math.nan, 0.0, -5.0))
 
 
+def test_streamer_logs_which_goal_each_setpoint_carried(pair):
+    link, _ = pair({})
+    s = Vehicle(link).streamer
+    s.set((0.0, 0.0, -5.0))
+    s.send_once()
+    s.send_once()
+    s.set((1.0, 0.0, -5.0))
+    s.send_once()
+    assert [g for g, _ in s.sends] == [1, 1, 2]
+    walls = [w for _, w in s.sends]
+    assert walls == sorted(walls) and s.last_sent_wall == walls[-1]
+
+
+def test_e2e_latency_is_to_the_first_setpoint_with_that_frames_decision():
+    from companion.bench import _latencies
+
+    sends = [(1, 10.00), (1, 10.04), (3, 10.08), (4, 10.12)]
+    # frame at 10.01 decided gen 2 -> first send with gen >= 2 is at 10.08;
+    # frame at 10.05 decided gen 3 -> 10.08; gen 4 -> 10.12; gen 5 never sent
+    got = _latencies([(10.01, 2), (10.05, 3), (10.09, 4), (10.11, 5)], sends)
+    assert got == pytest.approx([0.07, 0.03, 0.03])
+
+
 def test_link_loss_is_noticed_and_recovered():
     from companion.daemon import Session
 
