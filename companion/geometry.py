@@ -10,6 +10,8 @@
   + clockwise seen from above; translation along the line of sight, − approach)
   as a1…a4 and the end, from :func:`perception.viewpoints.trajectory`, each with
   the yaw and gimbal pitch that keep the target centred.
+* :func:`ground_swath_m`: how wide a strip of ground the camera sees across its
+  direction of view (a search pattern's lane spacing).
 * :class:`Geofence`: a cylinder around home and an altitude band; waypoints
   are clipped into it and each clip is described (the caller logs it).
 """
@@ -104,6 +106,23 @@ class Waypoint:
     gimbal_pitch_rad: float  # looking at the target's centre (negative down)
     angle_rad: float  # bearing target -> camera
     radius_m: float  # horizontal distance to the target
+
+
+def ground_swath_m(altitude_m: float, pitch_down_rad: float, intr: Intrinsics) -> float:
+    """Width of flat ground the camera sees across its view, at the image's
+    bottom row (the narrowest, for a camera pitched down by less than 90°;
+    at 90°, nadir, every row is as wide): ``2 h tan(hfov/2) / (sin θ + tan(vfov/2) cos θ)``.
+
+    ``altitude_m`` above the ground, ``pitch_down_rad`` in [0, π/2] (positive down;
+    level still sees the ground at the bottom row), the camera level across."""
+    if not (math.isfinite(altitude_m) and altitude_m > 0):
+        raise ValueError(f"altitude_m must be > 0, got {altitude_m}")
+    if not 0 <= pitch_down_rad <= math.pi / 2 + 1e-9:
+        raise ValueError(f"pitch_down_rad must be in [0, pi/2], got {pitch_down_rad}")
+    u_edge = intr.width / (2 * intr.fx)  # tan(hfov / 2)
+    v_edge = intr.height / (2 * intr.fy)  # tan(vfov / 2)
+    return 2 * altitude_m * u_edge / (math.sin(pitch_down_rad)
+                                      + v_edge * math.cos(pitch_down_rad))
 
 
 def bearing_and_radius(target_ned_m, pos_ned_m) -> tuple[float, float]:

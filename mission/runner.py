@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.active import ActiveConfig, ActivePerception, ActiveResult
-from companion.geometry import SIZE_PRIOR_HEIGHT_M, Geofence
+from companion.geometry import SIZE_PRIOR_HEIGHT_M, Geofence, ground_swath_m
 from companion.link import CompanionError
 from companion.orbit import OrbitResult, fly_orbit
 from companion.search import PATTERNS, Search, SearchConfig, SearchResult
@@ -149,7 +149,17 @@ def _search(ctx: MissionContext, s) -> None:
     here = v.tm.pos_ned_m
     make = PATTERNS[s.pattern]
     extra = {"start_ne_m": here[:2]} if s.pattern == "lawnmower" and here else {}
-    wps = make(s.centre_ne_m, s.size_m, s.spacing_m, -s.altitude_m, **extra)
+    spacing = s.spacing_m
+    if spacing is None:
+        # lanes as far apart as the camera sees, less the overlap (the frames say
+        # what the camera is: its intrinsics travel with every frame)
+        intr = ctx.video.wait_frame(-1, 10.0).frame.intrinsics
+        swath = ground_swath_m(s.altitude_m, math.radians(-s.gimbal_pitch_deg), intr)
+        spacing = max(1.0, (1.0 - s.overlap) * swath)
+        if ctx.on_event is not None:
+            ctx.on_event("search_spacing", {"spacing_m": round(spacing, 2),
+                                            "swath_m": round(swath, 2), "overlap": s.overlap})
+    wps = make(s.centre_ne_m, s.size_m, spacing, -s.altitude_m, **extra)
     cfg = SearchConfig(label=s.label, min_score=s.min_score, confirm_frames=s.confirm_frames,
                        waypoints=tuple(wps), speed_m_s=s.speed_m_s,
                        gimbal_pitch_rad=math.radians(s.gimbal_pitch_deg), timeout_s=s.timeout_s)

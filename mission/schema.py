@@ -24,8 +24,9 @@ threshold, policy, rounds, budget_m, budget_s, budget_j, settle_s, initial_frame
 target_ne_m), ``orbit`` (centre_ne_m, radius_m, speed_m_s, turns | seconds,
 direction, altitude_m, point_gimbal, timeout_s: MAV_CMD_DO_ORBIT, front to the
 centre), ``search`` (label, min_score, confirm_frames, pattern, centre_ne_m,
-size_m, spacing_m, altitude_m, speed_m_s, gimbal_pitch_deg, timeout_s, on_fail:
-fly a pattern until the label is seen, localise it), ``land`` (timeout_s),
+size_m, spacing_m (default: the camera's footprint less overlap), overlap,
+altitude_m, speed_m_s, gimbal_pitch_deg, timeout_s, on_fail: fly a pattern
+until the label is seen, localise it), ``land`` (timeout_s),
 ``rtl`` (timeout_s).
 
 Each step is a mapping with one key, the step's kind. :func:`load_mission`
@@ -139,7 +140,11 @@ class Search(StrictModel):
     pattern: Literal["lawnmower", "expanding_square"] = "lawnmower"
     centre_ne_m: tuple[float, float] = Field(description="centre of the area, local NED, m")
     size_m: tuple[float, float] = Field(description="extent north x east, m")
-    spacing_m: float = Field(10.0, gt=1, le=100, description="between lanes / square legs")
+    spacing_m: float | None = Field(
+        None, gt=1, le=100, description="between lanes / square legs; default: the "
+        "camera's ground swath at altitude_m and gimbal_pitch_deg, less the overlap")
+    overlap: float = Field(0.2, ge=0, le=0.8, description="share of the swath that "
+                           "neighbouring lanes see twice, when spacing_m is not given")
     altitude_m: float = Field(ge=1.0, le=120.0)
     speed_m_s: float | None = Field(None, gt=0.1, le=12, description="default: the mission's")
     gimbal_pitch_deg: float = Field(-50.0, ge=-90, le=0)
@@ -160,7 +165,7 @@ class Search(StrictModel):
 
     @model_validator(mode="after")
     def _spacing_fits(self):
-        if self.spacing_m > max(self.size_m):
+        if self.spacing_m is not None and self.spacing_m > max(self.size_m):
             raise ValueError(f"spacing_m {self.spacing_m} is larger than the area "
                              f"{self.size_m[0]} x {self.size_m[1]} m")
         return self

@@ -135,3 +135,35 @@ def test_target_hint_picks_the_detection_where_the_target_projects():
     # a hint with nothing near it: the target is not seen
     far_hint = ActiveConfig(target_hint_ned_m=(20.0, -12.0, -0.75))
     assert ActivePerception(None, None, None, None, far_hint).select(pf, [near]) == (0.0, None)
+
+
+@pytest.mark.parametrize("pitch_deg", [90.0, 75.0, 60.0, 45.0, 20.0, 0.0])
+def test_ground_swath_is_the_bottom_rows_width_on_the_ground(pitch_deg):
+    from companion.geometry import ground_swath_m, pixel_ray_ned
+
+    intr = Intrinsics.from_hfov(420, 240, math.radians(78.0))
+    h = 12.0
+    pose = CameraPose.from_gimbal((0.0, 0.0, -h), 0.3, -math.radians(pitch_deg))
+
+    def ground(u, v):  # where the ray through pixel (u, v) meets d = 0
+        ray = pixel_ray_ned(pose, intr, u, v)
+        return np.asarray(pose.pos_ned_m) + (h / ray[2]) * ray
+
+    # the bottom row's ends, cast through the camera model itself
+    left, right = ground(0.0, intr.height), ground(intr.width, intr.height)
+    swath = ground_swath_m(h, math.radians(pitch_deg), intr)
+    assert swath == pytest.approx(float(np.linalg.norm(right - left)), rel=1e-6)
+    # no row of the image is narrower on the ground
+    for v in np.linspace(intr.height * 0.6, intr.height, 5):
+        assert np.linalg.norm(ground(intr.width, v) - ground(0.0, v)) >= swath - 1e-6
+
+
+def test_ground_swath_at_nadir_and_bad_input():
+    from companion.geometry import ground_swath_m
+
+    intr = Intrinsics.from_hfov(420, 240, math.radians(90.0))
+    assert ground_swath_m(10.0, math.pi / 2, intr) == pytest.approx(20.0)  # 2 h tan 45°
+    with pytest.raises(ValueError, match="altitude_m"):
+        ground_swath_m(0.0, 1.0, intr)
+    with pytest.raises(ValueError, match="pitch_down_rad"):
+        ground_swath_m(10.0, -0.1, intr)

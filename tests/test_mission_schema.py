@@ -101,7 +101,7 @@ def test_bad_orbit_and_search_fields_reported_with_line(tmp_path):
                    "      turns: 1\n"
                    "  - search: {centre_ne_m: [0, 0], size_m: [20, -5], altitude_m: 10,\n"
                    "             pattern: spiral, min_score: 0, confirm_frames: 0,\n"
-                   "             on_fail: retry, colour: red}\n"
+                   "             on_fail: retry, colour: red, overlap: 0.9}\n"
                    "  - search: {centre_ne_m: [0, 0], size_m: [10, 10], spacing_m: 30,\n"
                    "             altitude_m: 10}\n"
                    "  - orbit: {centre_ne_m: [5, 0], radius_m: 4}\n")
@@ -120,9 +120,11 @@ def test_bad_orbit_and_search_fields_reported_with_line(tmp_path):
     assert "steps[3].search.confirm_frames: line 11:" in text
     assert "steps[3].search.on_fail: line 12: Input should be 'abort' or 'continue'" in text
     assert "steps[3].search.colour: line 12: Extra inputs" in text
+    assert "steps[3].search.overlap: line 12: Input should be less than or equal to 0.8" \
+        in text
     assert "steps[4].search: line 13: Value error, spacing_m 30.0 is larger than the area" \
            in text
-    assert len(text.splitlines()) == 11
+    assert len(text.splitlines()) == 12
 
 
 def test_orbit_and_search_checked_against_the_geofence():

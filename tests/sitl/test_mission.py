@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -139,5 +140,9 @@ def test_search_and_perceive_example_finds_the_car_and_perceives_it(tmp_path):
         kinds = [line.split('"kind": "')[1].split('"')[0]
                  for line in open(tmp_path / "run" / "events.jsonl")]
         assert "search_found" in kinds and kinds.count("search_detect") >= 2
+        # no spacing_m in the file: lanes from the camera's swath (10 m up, 60° down)
+        (sp,) = [json.loads(line) for line in open(tmp_path / "run" / "events.jsonl")
+                 if '"search_spacing"' in line]
+        assert 11.0 < sp["spacing_m"] < 12.5 and sp["overlap"] == 0.2, sp
     finally:
         print(rig.close())
