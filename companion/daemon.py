@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import threading
@@ -79,10 +80,27 @@ class Session:
             self.link.close()
 
 
+def next_frame_after(time_us: int, detect_hz: float | None) -> int:
+    """The ``after_us`` for :meth:`VideoInput.wait_frame` once the frame stamped
+    ``time_us`` is detected: the next frame (every frame), or the first one
+    stamped at least ``1 / detect_hz`` s of sim time later."""
+    if detect_hz is None:
+        return time_us
+    if not (math.isfinite(detect_hz) and detect_hz > 0):
+        raise ValueError(f"detect_hz must be > 0, got {detect_hz}")
+    return time_us + max(0, round(1e6 / detect_hz) - 1)
+
+
 def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRecorder | None,
-          stop: threading.Event, trigger_frames: int = 5, max_runs: int = 1) -> list:
-    """The daemon without a mission: trigger active perception on an unsure target."""
+          stop: threading.Event, trigger_frames: int = 5, max_runs: int = 1,
+          detect_hz: float | None = None) -> list:
+    """The daemon without a mission: trigger active perception on an unsure target.
+
+    Detects on every camera frame, or at most ``detect_hz`` times a second of
+    sim time (the frames between are skipped: a slower companion computer, or a
+    CPU kept for other work); ``trigger_frames`` detections in a row must be unsure."""
     veh, video = session.vehicle, session.video
+    next_frame_after(0, detect_hz)  # a bad rate fails here, before any frame
     results = []
     low = 0
     after = -1
@@ -91,7 +109,7 @@ def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRe
             pf = video.wait_frame(after, 1.0)
         except CompanionError:
             continue
-        after = pf.time_us
+        after = next_frame_after(pf.time_us, detect_hz)
         dets = detector.detect(pf.frame.image)
         conf = max((d.score for d in dets if d.label == cfg.label), default=None)
         airborne = veh.tm.landed_state == "IN_AIR" and veh.tm.mode == "HOLD"
@@ -145,7 +163,11 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--policy", default="proposed",
                         choices=["proposed", "classification", "random", "static"])
     parser.add_argument("--threshold", type=float, default=0.9, help="p_thres")
-    parser.add_argument("--trigger-frames", type=int, default=5)
+    parser.add_argument("--trigger-frames", type=int, default=5,
+                        help="unsure detections in a row that start active perception")
+    parser.add_argument("--detect-hz", type=float, default=None,
+                        help="detect at most this often (sim time) while watching; "
+                             "default: every camera frame")
     parser.add_argument("--max-runs", type=int, default=1)
     return run_cli
 
@@ -219,7 +241,7 @@ def serve(args, mission=None) -> int:
         else:
             cfg = ActiveConfig(label=args.label, p_thres=args.threshold)
             results = watch(session, detector, policy_for(args.policy), cfg, recorder, stop,
-                            args.trigger_frames, args.max_runs)
+                            args.trigger_frames, args.max_runs, args.detect_hz)
     except KeyboardInterrupt:
         log.warning("stopping: leaving the vehicle in Hold")
         print("vantage companion: stopping, vehicle left in Hold", flush=True)
@@ -240,6 +262,11 @@ def serve(args, mission=None) -> int:
 def run_cli(args) -> int:
     from vantage.errors import UserError
 
+    hz = getattr(args, "detect_hz", None)
+    if hz is not None and not (math.isfinite(hz) and hz > 0):
+        raise UserError(f"--detect-hz must be > 0, got {hz}")
+    if getattr(args, "trigger_frames", 1) < 1:
+        raise UserError(f"--trigger-frames must be >= 1, got {args.trigger_frames}")
     mission = None
     if args.mission is not None:
         from mission.schema import load_mission

@@ -38,6 +38,9 @@ def test_bad_flag_value_is_one_clear_line_and_exit_2():
     assert "side_m" in r.stderr and "Traceback" not in r.stderr
     r = vantage("bench", "sim", "--seconds", "-1")
     assert r.returncode == 2 and "--seconds" in r.stderr
+    for flag, value in (("--detect-hz", "0"), ("--detect-hz", "nan"), ("--trigger-frames", "0")):
+        r = vantage("companion", flag, value)  # refused before connecting to anything
+        assert r.returncode == 2 and flag in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_fly_journey_lands_and_writes_plot_and_telemetry(tmp_path):

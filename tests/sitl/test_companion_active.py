@@ -137,9 +137,22 @@ def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
         veh.wait_until(lambda: veh.tm.mode == "HOLD" and veh.tm.landed_state == "IN_AIR",
                        10.0, "hold in the air")
         cfg = ActiveConfig(label="car", settle_s=0.3, n_intermediate=1)
+        stamps = []  # sim time of every frame the companion took
+        wait_frame = session.video.wait_frame
+
+        def recording(after_us, timeout_s=2.0):
+            pf = wait_frame(after_us, timeout_s)
+            stamps.append(pf.time_us)
+            return pf
+
+        session.video.wait_frame = recording
         results = watch(session, RedCarDetector(), FixedPolicy(0.0, -6.0), cfg, None,
-                        threading.Event(), trigger_frames=3, max_runs=1)
+                        threading.Event(), trigger_frames=3, max_runs=1, detect_hz=5.0)
         (res,) = results
+        # watching at 5 Hz of the 30 Hz camera: the three unsure detections that
+        # triggered were >= 0.2 s of sim time apart
+        assert len(stamps) >= 3 and all(b - a >= 200_000 for a, b in
+                                        zip(stamps[:2], stamps[1:3], strict=True)), stamps[:3]
         assert [v.name for v in res.views] == ["initial", "a1", "end"]
         assert res.final_confidence > res.initial_confidence
         assert veh.tm.mode == "OFFBOARD"  # holding at the best end point, still streaming
