@@ -264,3 +264,17 @@ def test_retry_refused_because_already_done_counts_as_accepted(pair):
     link.command(22, timeout_s=0.3, done=lambda: True)
     with pytest.raises(CommandDenied):
         link.command(22, timeout_s=0.3, done=lambda: False)
+
+
+def test_watch_takes_every_frame_or_one_per_detect_period():
+    from companion.daemon import next_frame_after
+
+    assert next_frame_after(1_000_000, None) == 1_000_000  # the next frame, whatever it is
+    # 10 Hz of a 30 Hz camera: frames stamped every 33 333 us; the first one
+    # stamped after 1 099 999 is the one 0.1 s later (t + 100 000), not t + 66 667
+    after = next_frame_after(1_000_000, 10.0)
+    stamps = [1_000_000 + round(k * 1e6 / 30) for k in range(1, 6)]
+    assert next(t for t in stamps if t > after) == 1_100_000
+    for bad in (0.0, -5.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="detect_hz"):
+            next_frame_after(0, bad)
