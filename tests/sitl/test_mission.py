@@ -101,6 +101,53 @@ def test_orbit_example_circles_by_do_orbit_and_takes_control_back(tmp_path):
         print(rig.close())
 
 
+@pytest.mark.sitl
+def test_ground_station_hold_during_a_mission_orbit_stops_the_mission(tmp_path):
+    import threading
+
+    from pymavlink import mavutil
+
+    mission = load_mission(os.path.join(EXAMPLES, "orbit_car.yaml"))
+    rig = CompanionRig(tmp_path)
+    v = rig.vehicle
+    events = []
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.gcs_port}", source_system=255,
+                                     source_component=190, dialect="common")
+
+    def pilot_takes_over():
+        # a second into the autopilot's ORBIT, the ground station asks for Hold
+        # (PX4 custom mode AUTO.LOITER) until the companion has noticed
+        v.sleep_sim(1.0)
+        for _ in range(40):
+            gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
+            if v.override is not None:
+                return
+            time.sleep(0.25)
+
+    def on_event(kind, data):
+        events.append(kind)
+        if kind == "orbit_start":
+            threading.Thread(target=pilot_takes_over, daemon=True).start()
+
+    v.on_event = on_event
+    try:
+        v.wait_connected(30.0)
+        res = run_mission(mission, v, rig.video, RedCarDetector(), lambda name: None,
+                          on_event=on_event)
+        print(res.summary())
+        assert not res.completed and res.error.startswith("PilotOverride: vehicle left ORBIT")
+        assert res.steps_done == ["takeoff", "goto"]  # the orbit did not finish
+        assert "pilot_override" in events and "mission_stopped" in events
+        assert not v.streamer.running
+        # the companion leaves the vehicle to the pilot: still in Hold, in the air
+        t_end = v.tm.time_us + 2_000_000  # sim time; the override stands, so no check()
+        v.wait_until(lambda: v.tm.time_us >= t_end, 3.0, "two seconds", check=False)
+        assert v.tm.mode == "HOLD" and v.tm.landed_state == "IN_AIR" and v.tm.armed
+    finally:
+        gcs.close()
+        print(rig.close())
+
+
 SEARCH_CAR_NE = (28.0, 20.0)
 SEARCH_WORLD = {**WORLD, "objects": [{**WORLD["objects"][0], "pos_ne_m": list(SEARCH_CAR_NE)}]}
 
