@@ -1,7 +1,8 @@
 # Take off, search a 30 x 30 m area north-east of home for a car (lawnmower,
-# camera 60 deg down, lanes as far apart as the camera's ground swath less 20 %
-# overlap: no spacing_m given, so about 11.8 m at 10 m altitude), perceive the car the search found (no target_ne_m: the
-# search's localisation is the perceive step's target hint), land there.
+# camera 60 deg down; no spacing_m, so the lanes are the camera's ground swath
+# less 20 % overlap apart: about 11.8 m at 10 m altitude), perceive the car the
+# search found (no target_ne_m: the search's localisation is the perceive
+# step's target hint), land there.
 # Flown by tests/sitl/test_mission.py in a tiny world with one red car at
 # N 28, E 20, which the mission is not told.
 name: search_and_perceive
