@@ -27,13 +27,12 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch: data (~7 min on 2 cores), 12 epochs
-# from scratch, then 6 warm-started epochs (~20 + ~10 min on an idle 2-core machine)
+# Rebuild the shipped detector from scratch: the dataset of eight training worlds
+# (configs/detection/train.yaml, 5,600 images, ~3 min with 2 workers), then 14
+# epochs from scratch (~35 min on an idle 2-core machine)
 models: $(STAMP)
-	$(BIN)/vantage data detection --out data/detection --workers 2
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg_stage1.pt --epochs 12
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 6 \
-		--lr 1e-3 --init models/ssd_vgg_stage1.pt
+	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14
 
 # Rebuild the shipped navigation networks from the shipped detector: the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on
