@@ -64,9 +64,11 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
-    # eval world 200, target 2, from the north-east: clear of trees (see flight_plans)
-    spawn_list = [{"world_seed": 200, "target": 2, "angle_rad": 1.883, "radius_m": 27.67,
-                   "initial": 0.84}]
+    # eval world 200, target 7, from the north-north-west: clear of trees (see
+    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.38; flown by
+    # `vantage eval --mode sitl` on 16 Dec: 0.42)
+    spawn_list = [{"world_seed": 200, "target": 7, "angle_rad": 5.82548, "radius_m": 28.6611,
+                   "initial": 0.378}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
