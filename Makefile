@@ -28,7 +28,7 @@ bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
 # Rebuild the shipped detector from scratch: the dataset of eight training worlds
-# (configs/detection/train.yaml, 5,600 images, ~3 min with 2 workers), then 14
+# (configs/detection/train.yaml, 5,600 train + 600 val images, ~3 min with 2 workers), then 14
 # epochs from scratch (~35 min on an idle 2-core machine)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
