@@ -29,7 +29,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +85,7 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
         hold = veh.streamer.goal_ned_m  # where start_offboard holds
         height = SIZE_PRIOR_HEIGHT_M.get(label, 1.5)
         # a send log that holds the whole run (the streamer keeps only the recent ones)
-        veh.streamer.sends = deque(maxlen=int((seconds + 5) * veh.streamer.rate_hz * 2))
+        veh.streamer.keep_sends((seconds + 5) * veh.streamer.rate_hz * 2)
         frames_at_start = session.video.frames
         decided = []  # (frame arrival wall, generation of the decision on it)
         detect_s = []

@@ -171,6 +171,11 @@ class SetpointStreamer:
         self.generation = 0
         self.sends: deque[tuple[int, float]] = deque(maxlen=4096)
 
+    def keep_sends(self, n: int) -> None:
+        """Hold the last ``n`` sends in ``sends`` instead of 4096 (a bench that
+        matches every decision of a long run to its setpoint sizes it to the run)."""
+        self.sends = deque(self.sends, maxlen=int(n))
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()

@@ -213,6 +213,10 @@ def test_streamer_logs_which_goal_each_setpoint_carried(pair):
     assert [g for g, _ in s.sends] == [1, 1, 2]
     walls = [w for _, w in s.sends]
     assert walls == sorted(walls) and s.last_sent_wall == walls[-1]
+    s.keep_sends(2)  # resized: the newest entries stay, older ones fall off
+    assert [g for g, _ in s.sends] == [1, 2]
+    s.send_once()
+    assert [g for g, _ in s.sends] == [2, 2]
 
 
 def test_e2e_latency_is_to_the_first_setpoint_with_that_frames_decision():
