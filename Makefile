@@ -37,9 +37,11 @@ models: $(STAMP)
 # Rebuild the shipped navigation networks from the shipped detector: the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on
 # 2 cores), then the proposed network and the classification baseline (ResNet-18
-# at a 96x168 internal size, 120 views per target; see models/README.md)
+# at a 96x168 internal size, 120 views per target; see models/README.md). Labels
+# point to the nearest viewpoint >= 0.95: deeper inside the region the pipeline
+# counts as sure (0.9), measured better than 0.9 labels (docs/navigation.md)
 NAV_TRAIN := --manifold data/manifold --samples-per-target 120 --internal-size 96x168 \
-	--val-seeds 3 --batch-size 32
+	--val-seeds 3 --batch-size 32 --threshold 0.95
 nav-models: $(STAMP)
 	$(BIN)/vantage manifold build --config configs/manifold/train.yaml --out data/manifold
 	$(BIN)/vantage train nav --model proposed $(NAV_TRAIN) --epochs 6 --patience 3

@@ -7,8 +7,8 @@ move along the line of sight (− approach):
 * ``proposed`` — torchvision ResNet-18, input 420×240×3, two sigmoid outputs
   regressing the labels normalised to (0, 1) (MSE, Adam lr 1e-3, as the paper);
 * ``classification`` — ResNet-18 choosing one of nine discrete moves (rotate
-  left / none / right × approach / none / retreat, fixed steps), trained on the
-  same labels quantised (after Passalis & Tefas 2020);
+  left / none / right × approach / none / retreat, steps fitted to the training
+  labels), trained on the same labels quantised (after Passalis & Tefas 2020);
 * ``random`` — a uniformly random proposal over the same range;
 * ``static`` — no move.
 """
@@ -76,30 +76,79 @@ class MoveClassifier(_ResNet18):
 @dataclass(frozen=True)
 class DiscreteMoves:
     """The classification baseline's action set: rotation in {-s, 0, +s} ×
-    translation in {-t, 0, +t}; class ``3 * i_rot + i_trans``."""
+    translation in {-a (approach), 0, +b (retreat)}; class ``3 * i_rot + i_trans``.
+
+    Each axis is quantised to its nearest level (a deadband is half its step),
+    except that only a "stay" label becomes "stay" (:meth:`quantise`).
+    :meth:`fit` chooses the steps from the training labels; the defaults are
+    for tests and hand use only."""
 
     rotation_step_rad: float = math.radians(30.0)
-    translation_step_m: float = 10.0
-    rotation_deadband_rad: float = math.radians(10.0)
-    translation_deadband_m: float = 3.0
+    approach_step_m: float = 10.0
+    retreat_step_m: float = 10.0
+
+    @classmethod
+    def fit(cls, rotation_rad, translation_m) -> DiscreteMoves:
+        """The steps that quantise these labels with the least squared error
+        (a three-level Lloyd–Max quantiser whose middle level is "no move"),
+        fitted per side: rotation on ``|rotation|`` (a horizontal flip mirrors
+        it, so left and right share a step), approach and retreat apart (labels
+        approach far more often, and farther). A side without labels keeps its
+        default step."""
+        r = np.abs(np.asarray(rotation_rad, float))
+        t = np.asarray(translation_m, float)
+        d = cls()
+        return cls(rotation_step_rad=_lloyd_max_step(r, d.rotation_step_rad),
+                   approach_step_m=_lloyd_max_step(-t[t < 0], d.approach_step_m),
+                   retreat_step_m=_lloyd_max_step(t[t > 0], d.retreat_step_m))
 
     def move(self, cls: int) -> tuple[float, float]:
         if not (0 <= cls < 9):
             raise ValueError(f"move class must be in [0, 9), got {cls}")
         i_rot, i_trans = divmod(int(cls), 3)
-        return ((i_rot - 1) * self.rotation_step_rad, (i_trans - 1) * self.translation_step_m)
+        trans = (-self.approach_step_m, 0.0, self.retreat_step_m)[i_trans]
+        return ((i_rot - 1) * self.rotation_step_rad, trans)
 
     def quantise(self, rotation_rad, translation_m) -> np.ndarray:
-        r = np.asarray(rotation_rad)
-        t = np.asarray(translation_m)
-        i_rot = np.where(r > self.rotation_deadband_rad, 2,
-                         np.where(r < -self.rotation_deadband_rad, 0, 1))
-        i_trans = np.where(t > self.translation_deadband_m, 2,
-                           np.where(t < -self.translation_deadband_m, 0, 1))
+        """Labels → classes. "Stay" is kept for the labels that say stay (the
+        view is already above threshold): a small move that falls in both
+        deadbands goes to the single-axis move it is nearer to, relative to
+        that move's step — a triggered pipeline has already decided to move."""
+        r = np.asarray(rotation_rad, float)
+        t = np.asarray(translation_m, float)
+        dr = self.rotation_step_rad / 2
+        i_rot = np.where(r > dr, 2, np.where(r < -dr, 0, 1))
+        i_trans = np.where(t > self.retreat_step_m / 2, 2,
+                           np.where(t < -self.approach_step_m / 2, 0, 1))
+        small = (i_rot == 1) & (i_trans == 1) & ((r != 0) | (t != 0))
+        rot_share = np.abs(r) / self.rotation_step_rad
+        trans_share = np.where(t < 0, -t / self.approach_step_m, t / self.retreat_step_m)
+        by_rot = small & (rot_share >= trans_share)
+        by_trans = small & ~by_rot
+        i_rot = np.where(by_rot, np.where(r > 0, 2, 0), i_rot)
+        i_trans = np.where(by_trans, np.where(t > 0, 2, 0), i_trans)
         return (3 * i_rot + i_trans).astype(np.int64)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+def _lloyd_max_step(z: np.ndarray, default: float) -> float:
+    """The step ``s`` minimising ``sum(min(z, |z - s|)^2)`` over magnitudes
+    ``z >= 0``: every split of the sorted ``z`` into "no move" below and ``s``
+    (their mean) above is tried, exactly, with cumulative sums."""
+    z = np.sort(np.asarray(z, float))
+    z = z[z > 0]  # zeros cost nothing at either level
+    if z.size == 0:
+        return float(default)
+    n = z.size
+    c1 = np.concatenate([[0.0], np.cumsum(z)])
+    c2 = np.concatenate([[0.0], np.cumsum(z * z)])
+    k = np.arange(n)  # the k smallest go to 0, the rest to their mean
+    above = n - k
+    mean = (c1[n] - c1[k]) / above
+    cost = c2[k] + (c2[n] - c2[k]) - above * mean ** 2
+    return float(mean[int(np.argmin(cost))])
 
 
 def to_tensor(images: Sequence[np.ndarray]) -> torch.Tensor:

@@ -195,7 +195,8 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     grid = samples.grid
     normalizer = LabelNormalizer(max_rotation_rad=float(np.pi),
                                  max_translation_m=grid.max_radius_m - grid.min_radius_m)
-    moves = DiscreteMoves()
+    # the classifier's steps are fitted to the training labels (the val labels stay unseen)
+    moves = DiscreteMoves.fit([r[4] for r in train_rows], [r[5] for r in train_rows])
     net = (ProposalNet(cfg.internal_hw) if cfg.model == "proposed"
            else MoveClassifier(internal_hw=cfg.internal_hw))
     loss_fn = (torch.nn.functional.mse_loss if cfg.model == "proposed"
@@ -334,9 +335,15 @@ def load_policy(path: str | Path, device: str = "cpu"):
         net = ProposalNet(hw)
         net.load_state_dict(state)
         return ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
+    try:
+        moves = DiscreteMoves(**blob["moves"])
+    except TypeError:
+        raise DetectorError(f"{path}: its move set ({', '.join(sorted(blob['moves']))}) is "
+                            "from an earlier Vantage; retrain it (vantage train nav "
+                            "--model classification)") from None
     net = MoveClassifier(internal_hw=hw)
     net.load_state_dict(state)
-    return ClassificationPolicy(net, DiscreteMoves(**blob["moves"]), device)
+    return ClassificationPolicy(net, moves, device)
 
 
 def setup(parser: argparse.ArgumentParser):

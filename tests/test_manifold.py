@@ -140,6 +140,19 @@ def test_nav_training_round_trip(tmp_path, model):
     assert policy.name == model
     r, t = policy.propose(np.zeros((240, 420, 3), np.uint8))
     assert abs(r) <= math.pi and abs(t) <= 12.0
+    if model == "classification":
+        import torch
+
+        from perception.detection import DetectorError
+
+        assert policy.moves.to_dict() == meta["moves"]
+        # a checkpoint from before the fitted move set: one clear error, not a TypeError
+        blob = torch.load(out, weights_only=True)
+        blob["moves"] = {"rotation_step_rad": 0.5, "translation_step_m": 10.0,
+                         "rotation_deadband_rad": 0.17, "translation_deadband_m": 3.0}
+        torch.save(blob, tmp_path / "old.pt")
+        with pytest.raises(DetectorError, match="old.pt: its move set .* earlier Vantage"):
+            load_policy(tmp_path / "old.pt")
 
 
 def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):

@@ -91,12 +91,37 @@ def test_trajectory_arc_then_radial_with_four_intermediate_points():
 
 
 def test_moves_quantise_and_decode():
-    m = DiscreteMoves()
-    cls = m.quantise(np.array([0.5, -0.5, 0.0]), np.array([-20.0, 0.0, 1.0]))
-    assert [m.move(int(c)) for c in cls] == [(m.rotation_step_rad, -10.0),
-                                            (-m.rotation_step_rad, 0.0), (0.0, 0.0)]
+    m = DiscreteMoves(rotation_step_rad=0.4, approach_step_m=20.0, retreat_step_m=4.0)
+    cls = m.quantise(np.array([0.5, -0.5, 0.0, 0.0, 0.19, -0.1, 0.0]),
+                     np.array([-20.0, 0.0, 2.5, 0.0, -9.0, -9.0, 1.9]))
+    # each axis goes to its nearest level (a deadband is half its step); only a
+    # stay label is "stay": a small move goes to the axis it is nearer to, per step
+    assert [m.move(int(c)) for c in cls] == [(0.4, -20.0), (-0.4, 0.0), (0.0, 4.0), (0.0, 0.0),
+                                            (0.4, 0.0), (0.0, -20.0), (0.0, 4.0)]
     with pytest.raises(ValueError):
         m.move(9)
+
+
+def test_moves_fit_is_the_least_squares_quantiser():
+    rng = np.random.default_rng(0)
+    rot = rng.choice([0.0, 0.0, 0.0, 0.165, -0.165, 0.33, -0.5], 400)
+    trans = np.concatenate([-rng.uniform(2, 40, 300), rng.choice([2.0, 4.0], 60), np.zeros(40)])
+    m = DiscreteMoves.fit(rot, trans)
+
+    def sse(values, step):  # every value to its nearer of 0 and step
+        return float(np.sum(np.minimum(values, np.abs(values - step)) ** 2))
+
+    # no other step does better, on any side (a brute-force scan)
+    for values, step in ((np.abs(rot), m.rotation_step_rad), (-trans[trans < 0], m.approach_step_m),
+                         (trans[trans > 0], m.retreat_step_m)):
+        scan = np.linspace(0.01, values.max() * 1.5, 3000)
+        assert sse(values, step) <= min(sse(values, s) for s in scan) + 1e-9
+    # the approach step is fitted apart from the (short) retreat step
+    assert m.approach_step_m > 15.0 and 2.0 <= m.retreat_step_m <= 4.0
+    # a side without labels keeps its default; the set round-trips through its dict
+    no_retreat = DiscreteMoves.fit(rot, -np.abs(trans))
+    assert no_retreat.retreat_step_m == DiscreteMoves().retreat_step_m
+    assert DiscreteMoves(**m.to_dict()) == m
 
 
 def test_policies_propose_in_range():
