@@ -32,7 +32,7 @@ bench: $(STAMP)
 # epochs from scratch (~35 min on an idle 2-core machine)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14 --anchors torchvision
 
 # Rebuild the shipped navigation networks from the shipped detector: the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on

@@ -68,8 +68,15 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
+    # AP@0.5 per class: precision[iou 0.5, recall, class, area all, maxDets 100]
+    prec = ev.eval["precision"][0, :, :, 0, -1]
+    per_class = {}
+    for k, cat_id in enumerate(ev.params.catIds):
+        p = prec[:, k]
+        per_class[dataset.classes[cat_id - 1]] = (float(p[p > -1].mean())
+                                                  if np.any(p > -1) else None)
     return {"map": float(max(ev.stats[0], 0.0)), "map50": float(max(ev.stats[1], 0.0)),
-            "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
+            "map50_per_class": per_class, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
 
 
 def score_correct_pairs(dataset: CocoDetectionDataset,

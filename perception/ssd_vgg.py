@@ -43,6 +43,9 @@ class SSDVGGConfig:
     extra_width: int = 64
     scales: tuple[float, ...] = (0.035, 0.08, 0.16, 0.32, 0.6, 0.9)
     aspect_ratios: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3), (2, 3), (2,), (2,))
+    # per feature map, anchors as (w, h) in pixels (perception.anchors); when
+    # set, these replace torchvision's scales × aspect_ratios
+    anchor_wh_px: tuple[tuple[tuple[float, float], ...], ...] | None = None
     score_thresh: float = 0.05
     nms_thresh: float = 0.45
     detections_per_img: int = 50
@@ -60,6 +63,9 @@ class SSDVGGConfig:
                 known[k] = tuple(known[k])
         if "aspect_ratios" in known:
             known["aspect_ratios"] = tuple(tuple(a) for a in known["aspect_ratios"])
+        if known.get("anchor_wh_px") is not None:
+            known["anchor_wh_px"] = tuple(tuple((float(w), float(h)) for w, h in m)
+                                          for m in known["anchor_wh_px"])
         return cls(**known)
 
 
@@ -110,11 +116,27 @@ class VGGBackbone(nn.Module):
 
 class CachedDefaultBoxGenerator(DefaultBoxGenerator):
     """torchvision's SSD anchors, computed once per input geometry (the camera's
-    size never changes, and recomputing them costs ~1 ms a frame)."""
+    size never changes, and recomputing them costs ~1 ms a frame).
 
-    def __init__(self, *args, **kwargs):
+    With ``wh_px`` (per map, ``(w, h)`` pixels at ``image_hw``) the anchors are
+    those shapes instead of torchvision's scales × aspect ratios; the grid,
+    clipping and box coding stay torchvision's."""
+
+    def __init__(self, *args, wh_px=None, image_hw=None, **kwargs):
         super().__init__(*args, **kwargs)
         self._cache: dict = {}
+        self._per_map = None
+        if wh_px is not None:
+            h, w = image_hw
+            self._wh_pairs = [torch.tensor([[pw / w, ph / h] for pw, ph in m],
+                                           dtype=torch.float32).reshape(-1, 2)
+                              for m in wh_px]
+            self._per_map = [len(m) for m in wh_px]
+
+    def num_anchors_per_location(self) -> list[int]:
+        if self._per_map is None:
+            return super().num_anchors_per_location()
+        return list(self._per_map)
 
     def forward(self, image_list, feature_maps):
         key = (tuple(image_list.tensors.shape[-2:]), tuple(image_list.image_sizes),
@@ -139,8 +161,14 @@ class FixedSizeTransform(GeneralizedRCNNTransform):
 
 def build_model(config: SSDVGGConfig) -> SSD:
     backbone = VGGBackbone(config.widths, config.extra_width)
+    wh = config.anchor_wh_px
+    if wh is not None and len(wh) != 5:
+        raise ValueError(f"anchor_wh_px: {len(wh)} feature maps, the backbone has 5")
+    if wh is not None and any(not m for m in wh):
+        raise ValueError("anchor_wh_px: every feature map needs at least one anchor")
     anchors = CachedDefaultBoxGenerator([list(a) for a in config.aspect_ratios],
-                                        scales=list(config.scales))
+                                        scales=list(config.scales), wh_px=wh,
+                                        image_hw=tuple(config.image_hw))
     w = config.widths
     e = config.extra_width
     in_channels = [w[2], w[4], e, e, e]
@@ -154,6 +182,25 @@ def build_model(config: SSDVGGConfig) -> SSD:
     model.transform = FixedSizeTransform(t.min_size, t.max_size, t.image_mean, t.image_std,
                                          size_divisible=t.size_divisible, fixed_size=t.fixed_size)
     return model
+
+
+def feature_grid_hw(config: SSDVGGConfig) -> list[tuple[int, int]]:
+    """The five feature maps' (rows, cols) at the configured input size."""
+    backbone = VGGBackbone(config.widths, config.extra_width).eval()
+    with torch.no_grad():
+        feats = backbone(torch.zeros(1, 3, *config.image_hw))
+    return [tuple(f.shape[-2:]) for f in feats.values()]
+
+
+def model_anchors(config: SSDVGGConfig) -> torch.Tensor:
+    """All anchors of a model with this config, ``Tensor[N, 4]`` xyxy pixels."""
+    from torchvision.models.detection.image_list import ImageList
+
+    model = build_model(config).eval()
+    x = torch.zeros(1, 3, *config.image_hw)
+    with torch.no_grad():
+        feats = list(model.backbone(x).values())
+    return model.anchor_generator(ImageList(x, [tuple(config.image_hw)]), feats)[0]
 
 
 def images_to_tensors(images: Sequence[np.ndarray], hw: tuple[int, int]) -> list[torch.Tensor]:
@@ -205,7 +252,7 @@ def load_checkpoint(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict]:
         state = {k: v.float() if v.is_floating_point() else v
                  for k, v in blob["state_dict"].items()}
         model.load_state_dict(state, strict=True)
-    except (KeyError, TypeError, RuntimeError) as err:
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
         first = str(err).splitlines()[0][:160]
         raise DetectorError(f"{path}: checkpoint does not match the ssd-vgg architecture "
                             f"({first})") from None

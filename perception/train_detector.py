@@ -21,6 +21,7 @@ import math
 import random
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Literal
 
@@ -53,6 +54,10 @@ class TrainConfig(StrictModel):
     threads: int = Field(2, ge=1, le=64)
     max_steps_per_epoch: int | None = Field(None, ge=1)
     init: str | None = Field(None, description="warm start from this ssd-vgg checkpoint")
+    anchors: Literal["fit", "torchvision"] = Field(
+        "fit", description="fit: pixel anchors fitted to the train boxes (perception.anchors); "
+                           "torchvision: its scales x aspect ratios")
+    n_anchors: int = Field(26, ge=5, le=64, description="anchors per image location, all maps")
 
 
 def _augment(image: np.ndarray, boxes: np.ndarray, rng: random.Random, cfg: TrainConfig):
@@ -96,14 +101,20 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
     val_set = CocoDetectionDataset(cfg.data, "val")
     model_cfg = SSDVGGConfig(classes=train_set.classes, widths=tuple(cfg.widths),
                              extra_width=cfg.extra_width)
-    torch.manual_seed(cfg.seed)
-    model = build_model(model_cfg)
+    init_model = None
     if cfg.init:
         from .ssd_vgg import load_checkpoint
 
         init_model, init_cfg, _ = load_checkpoint(cfg.init)
         if init_cfg.classes != model_cfg.classes or init_cfg.widths != model_cfg.widths:
             raise ValueError(f"{cfg.init}: classes/widths differ from this training config")
+        model_cfg = init_cfg  # a warm start keeps the architecture, anchors included
+    elif cfg.anchors == "fit":
+        model_cfg = replace(model_cfg, anchor_wh_px=fitted_anchors(train_set, model_cfg,
+                                                                   cfg.n_anchors))
+    torch.manual_seed(cfg.seed)
+    model = build_model(model_cfg)
+    if init_model is not None:
         model.load_state_dict(init_model.state_dict())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
@@ -162,6 +173,7 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
 
     meta: dict = {
         "classes": list(model_cfg.classes), "input_hw": list(model_cfg.image_hw),
+        "anchors": anchor_summary(train_set, model_cfg),
         "normalisation": {"mean": list(model_cfg.image_mean), "std": list(model_cfg.image_std),
                           "scale": "1/255, RGB"},
         "train_config": cfg.model_dump(mode="json"),
@@ -171,6 +183,44 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
     model.eval()
     return evaluate_and_calibrate(model, model_cfg, meta, val_set, out, cfg.calibration,
                                   cfg.threads, progress)
+
+
+def train_boxes(dataset: CocoDetectionDataset) -> np.ndarray:
+    """The boxes COCO evaluation counts (not ``iscrowd``), xyxy pixels."""
+    b = np.array([a["bbox"] for i in range(len(dataset)) for a in dataset.annotations(i)
+                  if not a.get("iscrowd")], dtype=np.float64).reshape(-1, 4)
+    b[:, 2:] += b[:, :2]
+    return b
+
+
+def fitted_anchors(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig, n_anchors: int):
+    from .anchors import fit_anchors
+    from .ssd_vgg import feature_grid_hw
+
+    t0 = time.perf_counter()
+    boxes = train_boxes(dataset)
+    wh = fit_anchors(boxes, feature_grid_hw(model_cfg), tuple(model_cfg.image_hw),
+                     n_anchors=n_anchors)
+    print(f"anchors fitted to {len(boxes)} train boxes in "
+          f"{time.perf_counter() - t0:.0f} s: {[len(m) for m in wh]} per map", file=sys.stderr)
+    return wh
+
+
+def anchor_summary(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig) -> dict:
+    """How the anchors cover the train boxes, beside torchvision's defaults."""
+    from .anchors import coverage_report
+    from .ssd_vgg import model_anchors
+
+    boxes = train_boxes(dataset)
+    out = {"kind": "fitted (perception.anchors.fit_anchors)" if model_cfg.anchor_wh_px
+           else "torchvision scales x aspect ratios",
+           "per_map": [len(m) for m in model_cfg.anchor_wh_px] if model_cfg.anchor_wh_px
+           else None,
+           "train_coverage": coverage_report(boxes, model_anchors(model_cfg))}
+    if model_cfg.anchor_wh_px:
+        default = replace(model_cfg, anchor_wh_px=None)
+        out["train_coverage_torchvision"] = coverage_report(boxes, model_anchors(default))
+    return out
 
 
 def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
@@ -206,7 +256,7 @@ def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
                             title=f"ssd-vgg on val worlds ({kind}, held out per world)",
                             calibrated_scores=held_out)
     save_checkpoint(out, model, model_cfg, meta)
-    sidecar = {k: meta.get(k) for k in ("classes", "input_hw", "metrics", "command",
+    sidecar = {k: meta.get(k) for k in ("classes", "input_hw", "anchors", "metrics", "command",
                                         "ece_before", "ece_after", "ece_after_in_sample",
                                         "ece_after_method", "calibration", "train_config",
                                         "recalibrated_by")}
@@ -251,6 +301,11 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--init", default=None, help="warm start from this checkpoint")
     parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
                         default="isotonic")
+    parser.add_argument("--anchors", choices=["fit", "torchvision"], default="fit",
+                        help="fit: anchors in pixels fitted to the train boxes (default); "
+                             "torchvision: SSD's scales x aspect ratios, relative to W and H")
+    parser.add_argument("--n-anchors", type=int, default=26,
+                        help="anchors per location summed over the five maps (default 26)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
     parser.add_argument("--no-progress", action="store_true")
@@ -266,7 +321,8 @@ def setup(parser: argparse.ArgumentParser):
         cfg = validate_mapping(TrainConfig, {
             "data": args.data, "out": args.out, "epochs": args.epochs,
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
-            "calibration": args.calibration}, "command line")
+            "calibration": args.calibration, "anchors": args.anchors,
+            "n_anchors": args.n_anchors}, "command line")
         result = train(cfg, progress=not args.no_progress, command="vantage " +
                        " ".join(sys.argv[1:]))
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")

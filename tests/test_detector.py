@@ -91,6 +91,11 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     det = SSDVGGDetector(checkpoint=out)
     assert det.classes == ("car", "person") and det.calibration is not None
     assert det.meta["command"] == "test" and "ece_before" in det.meta
+    # anchors fitted to the train boxes by default, and they cover them at
+    # least as well as torchvision's relative scales x aspect ratios
+    assert det.config.anchor_wh_px is not None and rows["anchors"]["per_map"]
+    cov = rows["anchors"]
+    assert cov["train_coverage"]["covered"] >= cov["train_coverage_torchvision"]["covered"]
     # held-out ECE (one val world here: 2-fold by image), not the in-sample fit
     assert "2-fold" in det.meta["ece_after_method"]
     assert det.meta["ece_after"] >= 0 and "ece_after_in_sample" in det.meta

@@ -1,0 +1,100 @@
+"""Pixel anchors fitted to boxes (perception.anchors) and their use in ssd-vgg."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from perception.anchors import coverage_report, fit_anchors, grid_anchors, positives
+from perception.ssd_vgg import (
+    SSDVGGConfig,
+    SSDVGGDetector,
+    build_model,
+    feature_grid_hw,
+    load_checkpoint,
+    model_anchors,
+    save_checkpoint,
+)
+
+TINY = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
+HW = (240, 420)
+
+
+def tall_boxes(n=300, w=8.0, h=24.0, seed=0):
+    """Person-like boxes (w/h 0.33) scattered over the image."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, HW[1] - w, n)
+    y = rng.uniform(0, HW[0] - h, n)
+    return np.stack([x, y, x + w, y + h], 1)
+
+
+def test_grid_anchors_are_the_models_anchors_in_order():
+    grid = feature_grid_hw(TINY)
+    assert grid == [(30, 53), (15, 27), (8, 14), (4, 7), (2, 4)]
+    wh = (((6.0, 16.0), (20.0, 10.0)), ((30.0, 20.0),), ((60.0, 40.0),), ((120.0, 80.0),),
+          ((300.0, 200.0), (500.0, 100.0)))
+    cfg = replace(TINY, anchor_wh_px=wh)
+    ours = grid_anchors(wh, grid, HW)
+    theirs = model_anchors(cfg)
+    assert ours.shape == theirs.shape == (30 * 53 * 2 + 15 * 27 + 8 * 14 + 4 * 7 + 2 * 4 * 2, 4)
+    # the 500 px wide anchor is clipped to the image width, as torchvision clips
+    assert torch.allclose(ours, theirs, atol=1e-3)
+    first = theirs[0]  # map 0, location (0, 0), shape 6 x 16 centred on the first cell
+    cx, cy = 0.5 / 53 * 420, 0.5 / 30 * 240
+    assert torch.allclose(first, torch.tensor([cx - 3, cy - 8, cx + 3, cy + 8]), atol=1e-3)
+    head = build_model(cfg).head.classification_head.module_list
+    assert [m.out_channels // 3 for m in head] == [2, 1, 1, 1, 2]
+
+
+def test_positives_counts_and_best_iou():
+    anchors = torch.tensor([[0.0, 0, 10, 10], [0, 0, 10, 20], [100, 100, 110, 110]])
+    boxes = np.array([[0.0, 0, 10, 10], [200, 200, 210, 210]])
+    count, best = positives(boxes, anchors)
+    assert count.tolist() == [2, 0]  # IoU 1 and 0.5 (half of the 10 x 20 anchor)
+    assert best[0] == pytest.approx(1.0) and best[1] == 0.0
+    assert coverage_report(boxes, anchors) == {"covered": 0.5, "mean_best_iou": 0.5,
+                                               "mean_positives": 1.0}
+
+
+def test_fit_anchors_covers_tall_boxes_torchvision_anchors_miss():
+    boxes = tall_boxes()
+    grid = feature_grid_hw(TINY)
+    default = coverage_report(boxes, model_anchors(TINY))
+    wh = fit_anchors(boxes, grid, HW, n_anchors=8)
+    assert len(wh) == 5 and all(len(m) >= 1 for m in wh) and sum(map(len, wh)) == 8
+    fitted = coverage_report(boxes, grid_anchors(wh, grid, HW))
+    # torchvision's tallest anchor at 420 x 240 is only 1.7 : 1 in pixels
+    assert default["covered"] < 0.3
+    assert fitted["covered"] > default["covered"] + 0.3
+    # the stride-8 map's best shape is a tall one, near the boxes' 8 x 24
+    w, h = max(wh[0], key=lambda s: positives(boxes, grid_anchors(
+        ((s,), (), (), (), ()), grid, HW))[0].sum())
+    assert h / w > 2 and 120 < w * h < 300
+    assert fit_anchors(boxes, grid, HW, n_anchors=8) == wh  # deterministic
+
+
+def test_fit_anchors_bad_input():
+    grid = feature_grid_hw(TINY)
+    with pytest.raises(ValueError, match="no boxes"):
+        fit_anchors(np.zeros((0, 4)), grid, HW)
+    with pytest.raises(ValueError, match="3 anchors for 5 feature maps"):
+        fit_anchors(tall_boxes(10), grid, HW, n_anchors=3)
+
+
+def test_fitted_anchors_round_trip_and_bad_anchor_config(tmp_path):
+    wh = fit_anchors(tall_boxes(50), feature_grid_hw(TINY), HW, n_anchors=7)
+    cfg = replace(TINY, anchor_wh_px=wh)
+    path = save_checkpoint(tmp_path / "m.pt", build_model(cfg), cfg, {})
+    model, loaded, _ = load_checkpoint(path)
+    assert loaded.anchor_wh_px == wh and loaded == cfg
+    assert torch.allclose(model_anchors(loaded), model_anchors(cfg))
+    assert isinstance(SSDVGGDetector(checkpoint=path).detect(np.zeros((*HW, 3), np.uint8)), list)
+    # a checkpoint whose anchor list lost a map is one clear error naming the file
+    blob = torch.load(path, weights_only=True)
+    blob["config"]["anchor_wh_px"] = blob["config"]["anchor_wh_px"][:4]
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(Exception, match=r"bad\.pt: checkpoint does not match.*5"):
+        SSDVGGDetector(checkpoint=tmp_path / "bad.pt")
+    # checkpoints from before fitted anchors have none and keep torchvision's
+    assert SSDVGGConfig.from_dict({"widths": [8] * 5}).anchor_wh_px is None
