@@ -4,9 +4,9 @@ torchvision's ``DefaultBoxGenerator`` sizes anchors as fractions of the
 image's width *and* height, so on the camera's 420×240 its "square" anchors are
 1.75 : 1 wide in pixels and its tallest (aspect ratio 3) only 1.7 : 1 tall. A
 standing person's box is about 1 : 2.1 (median w/h 0.47 over our training
-boxes), and with those anchors 63–89 % of the persons in the training set have
-no anchor at IoU ≥ 0.5 — SSD's matcher then gives each of them one low-quality
-match at best.
+boxes), and with those anchors 63–97 % of the persons in the training set (by
+distance bin, 0–15 to 45–60 m) have no anchor at IoU ≥ 0.5 — SSD's matcher then
+gives each of them one low-quality match at best.
 
 Here an anchor set is, per feature map, a list of ``(w, h)`` in pixels.
 :func:`fit_anchors` picks it from a pool of candidate shapes (sizes around each

@@ -126,12 +126,20 @@ def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
         SSDVGGDetector(checkpoint=tmp_path / "missing.pt")
 
 
-def test_onnx_export_matches_pytorch(tmp_path):
+PIXEL_ANCHORS = (((6.0, 16.0), (20.0, 10.0)), ((30.0, 20.0),), ((60.0, 40.0),),
+                 ((120.0, 80.0),), ((300.0, 200.0),))
+
+
+@pytest.mark.parametrize("anchors", [None, PIXEL_ANCHORS], ids=["torchvision", "pixel"])
+def test_onnx_export_matches_pytorch(tmp_path, anchors):
+    from dataclasses import replace
+
     from perception.onnx_detector import ONNXDetector, export_ssd_vgg
 
     torch.manual_seed(0)
-    model = build_model(TINY)
-    ckpt = save_checkpoint(tmp_path / "m.pt", model, TINY, {}, half=False)
+    cfg = replace(TINY, anchor_wh_px=anchors)
+    model = build_model(cfg)
+    ckpt = save_checkpoint(tmp_path / "m.pt", model, cfg, {}, half=False)
     onnx_path = export_ssd_vgg(ckpt, tmp_path / "m.onnx")
     torch_det = SSDVGGDetector(checkpoint=ckpt)
     onnx_det = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
