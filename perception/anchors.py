@@ -69,8 +69,7 @@ def positives(boxes: np.ndarray, anchors: torch.Tensor, iou: float = 0.5,
 
 
 def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
-                image_hw: tuple[int, int], n_anchors: int = 26, cap: int = 2,
-                strides: Sequence[float] | None = None) -> AnchorSet:
+                image_hw: tuple[int, int], n_anchors: int = 26, cap: int = 2) -> AnchorSet:
     """Greedy anchor set for ``boxes`` (xyxy pixels): every feature map gets at
     least one anchor (SSD's head wants one per map), the rest go wherever they
     add the most boxes with ``cap`` positives. Deterministic."""
@@ -81,8 +80,7 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
     if n_anchors < n_maps:
         raise ValueError(f"fit_anchors: {n_anchors} anchors for {n_maps} feature maps")
     h_img, w_img = image_hw
-    if strides is None:
-        strides = [w_img / gw for _, gw in grid_hw]
+    strides = [w_img / gw for _, gw in grid_hw]
     cands, counts = [], []
     for k, stride in enumerate(strides):
         for mult in SIZE_MULTS:
