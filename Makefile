@@ -29,12 +29,12 @@ bench: $(STAMP)
 
 # Rebuild the shipped detector from scratch: the dataset of eight training worlds
 # (configs/detection/train.yaml, 5,600 train + 600 val images, ~3 min with 2 workers), then 14
-# epochs from scratch (~35 min on an idle 2-core machine). --anchors torchvision
-# keeps SSD's own anchors, as the shipped model has; without it the anchors are
-# fitted to the boxes (models/candidates/ssd_vgg_fitted_anchors.pt, ~61 min)
+# epochs from scratch with anchors fitted to the training boxes (~61 min on 2 cores
+# in a slow spell of the VM; models/README.md). `--anchors torchvision` trains with
+# SSD's own anchors instead (the detector shipped until 16 Dec, ~35 min)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14 --anchors torchvision
+	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14
 
 # Rebuild the shipped navigation networks from the shipped detector: the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on
