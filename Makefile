@@ -49,14 +49,18 @@ nav-models: $(STAMP)
 	$(BIN)/vantage train nav --model proposed $(NAV_TRAIN) --epochs 6 --patience 3
 	$(BIN)/vantage train nav --model classification $(NAV_TRAIN) --epochs 4 --patience 2
 
-# The paper's Table I in teleport mode on the evaluation worlds (~5 min)
+# The paper's Table I in teleport mode on the evaluation worlds (~5 min), with
+# the approach reference (fly straight at the target; not in the paper) beside it
+TABLE1_POLICIES := static random classification proposed approach
 table1: $(STAMP)
-	$(BIN)/vantage eval --mode teleport --episodes 100 --out out/eval
+	$(BIN)/vantage eval --mode teleport --episodes 100 --policies $(TABLE1_POLICIES) \
+		--out out/eval
 
 # Table I flown: every episode through vantage sim + vantage companion processes
-# (~20 min on 2 cores, a job per core; docs/table1_flown.md)
+# (~30 min on 2 cores, a job per core; docs/table1_flown.md)
 table1-flown: $(STAMP)
-	$(BIN)/vantage eval --mode sitl --episodes 100 --out out/eval_sitl
+	$(BIN)/vantage eval --mode sitl --episodes 100 --policies $(TABLE1_POLICIES) \
+		--out out/eval_sitl
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -161,7 +161,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--mission", type=Path, default=None, help="fly this mission YAML")
     parser.add_argument("--label", default="car", help="class of the object of interest")
     parser.add_argument("--policy", default="proposed",
-                        choices=["proposed", "classification", "random", "static"])
+                        choices=["proposed", "classification", "random", "static", "approach"])
     parser.add_argument("--threshold", type=float, default=0.9, help="p_thres")
     parser.add_argument("--trigger-frames", type=int, default=5,
                         help="unsure detections in a row that start active perception")

@@ -34,23 +34,17 @@ def load_detector(models_dir: str | Path, threads: int | None = None):
 
 def load_policy(models_dir: str | Path, name: str, seed: int = 0):
     """``proposed`` / ``classification`` from their checkpoints; ``random`` /
-    ``static`` need no file."""
-    from perception.navigation import RandomPolicy, StaticPolicy
-    from perception.viewpoints import LabelNormalizer
+    ``static`` / ``approach`` need no file of their own (``random`` and ``approach``
+    use the proposed network's label range when it is there, as the teleport
+    evaluation does)."""
+    from perception.navigation import BASELINES, baseline_policy
+    from perception.train_nav import load_normalizer
 
-    if name == "static":
-        return StaticPolicy()
-    if name == "random":
-        # the same range as the proposed network's labels (as the teleport evaluation draws)
-        ref = Path(models_dir) / NAV_FILES["proposed"]
-        if ref.exists():
-            import torch
-
-            blob = torch.load(ref, map_location="cpu", weights_only=True)
-            return RandomPolicy(LabelNormalizer(**blob["normalizer"]), seed=seed)
-        return RandomPolicy(LabelNormalizer(), seed=seed)
+    if name in BASELINES:
+        return baseline_policy(name, load_normalizer(Path(models_dir) / NAV_FILES["proposed"]),
+                               seed)
     if name not in NAV_FILES:
-        raise ValueError(f"unknown policy {name!r}; known: static, random, "
+        raise ValueError(f"unknown policy {name!r}; known: {', '.join(BASELINES)}, "
                          f"{', '.join(NAV_FILES)}")
     path = Path(models_dir) / NAV_FILES[name]
     if not path.exists():

@@ -81,7 +81,8 @@ class Hold(StrictModel):
 class Perceive(StrictModel):
     label: str = "car"
     threshold: float = Field(0.9, gt=0, le=1)
-    policy: Literal["proposed", "classification", "random", "static"] = "proposed"
+    policy: Literal["proposed", "classification", "random", "static",
+                    "approach"] = "proposed"
     rounds: int = Field(1, ge=1, le=10)
     budget_m: float = Field(math.inf, gt=0)
     budget_s: float = Field(math.inf, gt=0)

@@ -114,26 +114,20 @@ def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list, details=
 
 
 def _default_nav_ref() -> str | None:
-    """The random policy draws over the proposed network's label range; without
-    that network in the run, it reads the range from the shipped one if present."""
+    """The random and approach policies use the proposed network's label range;
+    without that network in the run, they read it from the shipped one if present."""
     p = Path("models/nav_proposed.pt")
     return str(p) if p.exists() else None
 
 
 def build_policy(name: str, path: str | None, seed: int):
-    from .navigation import RandomPolicy, StaticPolicy
-    from .train_nav import load_policy
-    from .viewpoints import LabelNormalizer
+    """A policy by name; for the baselines ``path`` is the proposed network's
+    checkpoint, whose label range they draw from or approach over."""
+    from .navigation import BASELINES, baseline_policy
+    from .train_nav import load_normalizer, load_policy
 
-    if name == "static":
-        return StaticPolicy()
-    if name == "random":
-        if path and Path(path).exists():
-            import torch
-
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-            return RandomPolicy(LabelNormalizer(**blob["normalizer"]), seed)
-        return RandomPolicy(LabelNormalizer(), seed)
+    if name in BASELINES:
+        return baseline_policy(name, load_normalizer(path), seed)
     if path is None or not Path(path).exists():
         raise ValueError(f"policy {name!r} needs a trained checkpoint, {path!r} not found "
                          f"(vantage train nav --model {name})")
@@ -145,10 +139,11 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
     from tqdm import tqdm
 
     from .detection import create
+    from .navigation import BASELINES
 
-    random_ref = cfg.policies.get("proposed") or _default_nav_ref()
+    range_ref = cfg.policies.get("proposed") or _default_nav_ref()
     # every policy is built (its checkpoint checked) before the detector and the first render
-    policies = {name: build_policy(name, path if name != "random" else random_ref, cfg.seed)
+    policies = {name: build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
     detector = detector or create("ssd-vgg", checkpoint=cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
@@ -265,7 +260,8 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
-                  policies=("static", "random", "classification", "proposed")) -> None:
+                  policies=("static", "random", "classification", "proposed",
+                            "approach")) -> None:
     parser.add_argument("--mode", choices=list(modes), default="teleport",
                         help="teleport: instant viewpoint changes"
                              + ("; sitl: every episode flown by vantage sim + vantage companion"

@@ -10,7 +10,10 @@ move along the line of sight (− approach):
   left / none / right × approach / none / retreat, steps fitted to the training
   labels), trained on the same labels quantised (after Passalis & Tefas 2020);
 * ``random`` — a uniformly random proposal over the same range;
-* ``static`` — no move.
+* ``static`` — no move;
+* ``approach`` — not in the paper: fly straight at the target as far as the
+  range allows (the path stops at its minimum radius). No network: a reference
+  for what the learned proposals add over "get closer".
 """
 
 from __future__ import annotations
@@ -194,6 +197,34 @@ class RandomPolicy(Policy):
     def propose(self, image):
         return (float(self.rng.uniform(-1, 1) * self.n.max_rotation_rad),
                 float(self.rng.uniform(-1, 1) * self.n.max_translation_m))
+
+
+class ApproachPolicy(Policy):
+    """The longest approach in the label range, no rotation."""
+
+    name = "approach"
+
+    def __init__(self, normalizer: LabelNormalizer):
+        self.n = normalizer
+
+    def propose(self, image):
+        return (0.0, -float(self.n.max_translation_m))
+
+
+#: the policies that need no trained network
+BASELINES = ("static", "random", "approach")
+
+
+def baseline_policy(name: str, normalizer: LabelNormalizer, seed: int = 0) -> Policy:
+    """``static``, ``random`` or ``approach``; ``normalizer`` is the proposed
+    network's label range (the random draws and the approach use it)."""
+    if name == "static":
+        return StaticPolicy()
+    if name == "random":
+        return RandomPolicy(normalizer, seed)
+    if name == "approach":
+        return ApproachPolicy(normalizer)
+    raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
 
 
 class ProposalPolicy(Policy):

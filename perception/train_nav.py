@@ -8,7 +8,10 @@ the label is the nearest above-threshold viewpoint
 
 * ``--model proposed``: ResNet-18, sigmoid outputs, MSE on labels normalised to
   (0, 1), Adam lr 1e-3 — the paper's settings. A horizontal flip mirrors the
-  scene, so it negates the rotation label.
+  scene, so it negates the rotation label. One option departs from the plain
+  MSE: ``approach_expectile`` < 0.5 makes a prediction that stops short of the
+  label's approach cost more than one that flies past it (Phase 3 keeps the
+  best view on the way).
 * ``--model classification``: ResNet-18 over nine discrete moves, cross-entropy
   on the same labels quantised (the paper's classification baseline).
 
@@ -64,6 +67,11 @@ class NavTrainConfig(StrictModel):
     threads: int = Field(2, ge=1)
     #: keep the rendered views in ``<manifold>/cache`` for the next run
     cache: bool = True
+    #: proposed: tau of an expectile loss on the translation. Below 0.5, a
+    #: prediction short of the label's approach costs more than one past it
+    #: (weights 2(1 - tau) and 2 tau): Phase 3 keeps the best view on the way, so
+    #: flying past the nearest sure viewpoint costs only path. 0.5 = squared error
+    approach_expectile: float = Field(0.5, gt=0, lt=1)
 
 class ManifoldSamples:
     """(world seed, target center, angle, radius, rotation label, translation label)."""
@@ -133,6 +141,19 @@ def _targets(cfg: NavTrainConfig, normalizer, moves, rotation_rad, translation_m
     return torch.from_numpy(moves.quantise(rotation_rad, translation_m))
 
 
+def proposal_loss(pred: torch.Tensor, y: torch.Tensor,
+                  approach_expectile: float = 0.5) -> torch.Tensor:
+    """The proposed network's loss on normalised ``[rotation, translation]``:
+    the squared error, weighted on the translation as an expectile's —
+    ``2 (1 - tau)`` where the prediction stops short of the label's approach,
+    ``2 tau`` where it flies past. ``tau = 0.5``: the paper's MSE."""
+    tau = approach_expectile
+    short = pred[:, 1] > y[:, 1]  # approaches less than the label (or retreats more)
+    asym = torch.stack([torch.ones_like(pred[:, 1]),
+                        torch.where(short, 2.0 * (1.0 - tau), 2.0 * tau)], dim=1)
+    return ((pred - y) ** 2 * asym).mean()
+
+
 def _cache_images(rows, renderer, net, desc: str, progress: bool,
                   cache_dir: Path | None = None) -> torch.Tensor:
     """Render every sample once and keep it at the network's input size (fp16):
@@ -169,6 +190,16 @@ def _cache_images(rows, renderer, net, desc: str, progress: bool,
     return x
 
 
+def _log_csv(log: list[dict]) -> str:
+    cols = list(log[-1])
+
+    def cell(v):
+        return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+    return ",".join(cols) + "\n" + "".join(
+        ",".join(cell(e.get(c, "")) for c in cols) + "\n" for e in log)
+
+
 def _state_path(out: Path) -> Path:
     return out.with_name(out.name + ".state.pt")
 
@@ -199,8 +230,11 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     moves = DiscreteMoves.fit([r[4] for r in train_rows], [r[5] for r in train_rows])
     net = (ProposalNet(cfg.internal_hw) if cfg.model == "proposed"
            else MoveClassifier(internal_hw=cfg.internal_hw))
-    loss_fn = (torch.nn.functional.mse_loss if cfg.model == "proposed"
-               else torch.nn.functional.cross_entropy)
+    if cfg.model == "proposed":
+        def loss_fn(pred, y):
+            return proposal_loss(pred, y, cfg.approach_expectile)
+    else:
+        loss_fn = torch.nn.functional.cross_entropy
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     out = Path(cfg.out)
@@ -263,11 +297,15 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
             losses.append(loss.item())
         net.eval()
         with torch.inference_mode():
-            val_loss = float(np.mean([
-                loss_fn(net.head(net.body(val_x[i:i + 64].float().to(device))),
-                        val_y[i:i + 64].to(device)).item() for i in range(0, len(val_x), 64)]))
-        log.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-                    "val_loss": val_loss, "wall_s": round(time.perf_counter() - t_epoch, 1)})
+            val_out = torch.cat([net.head(net.body(val_x[i:i + 64].float().to(device)))
+                                 for i in range(0, len(val_x), 64)])
+            val_loss = float(loss_fn(val_out, val_y.to(device)))
+        entry = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+                 "val_loss": val_loss, "wall_s": round(time.perf_counter() - t_epoch, 1)}
+        if cfg.model == "proposed":  # per axis, in the (0, 1) units of the paper's MSE
+            per_axis = ((val_out - val_y.to(device)) ** 2).mean(0).tolist()
+            entry.update(val_mse_rotation=per_axis[0], val_mse_translation=per_axis[1])
+        log.append(entry)
         if val_loss < best:
             best, bad = val_loss, 0
             best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
@@ -280,9 +318,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
                     "epoch": epoch + 1, "rng": rng.bit_generator.state,
                     "torch_rng": torch.get_rng_state()}, buf)
         write_bytes_atomic(state_path, buf.getvalue())
-        write_text_atomic(out.with_suffix(".log.csv"), "epoch,train_loss,val_loss,wall_s\n" +
-                          "".join(f"{e['epoch']},{e['train_loss']:.6f},{e['val_loss']:.6f},"
-                                  f"{e.get('wall_s', '')}\n" for e in log))
+        write_text_atomic(out.with_suffix(".log.csv"), _log_csv(log))
     net.load_state_dict(best_state)
     meta = {"format": NAV_FORMAT, "model": cfg.model, "threshold": cfg.threshold,
             "grid": grid.to_dict(), "normalizer": normalizer.to_dict(),
@@ -314,6 +350,21 @@ def save_nav(path: str | Path, net: torch.nn.Module, meta: dict) -> Path:
     buf = io.BytesIO()
     torch.save({**meta, "state_dict": state}, buf)
     return write_bytes_atomic(path, buf.getvalue())
+
+
+def load_normalizer(path: str | Path | None) -> LabelNormalizer:
+    """The label range saved in a navigation checkpoint; the default range when
+    there is no file."""
+    if path is None or not Path(path).exists():
+        return LabelNormalizer()
+    from .detection import DetectorError
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        return LabelNormalizer(**blob["normalizer"])
+    except Exception as err:
+        raise DetectorError(f"{path}: no label range readable from this navigation "
+                            f"checkpoint ({type(err).__name__})") from None
 
 
 def load_policy(path: str | Path, device: str = "cpu"):
@@ -361,6 +412,9 @@ def setup(parser: argparse.ArgumentParser):
                         help="size the network resizes its 240x420 input to; 'full' for none")
     parser.add_argument("--val-seeds", type=int, nargs="+", default=[3],
                         help="manifold worlds held out for early stopping")
+    parser.add_argument("--approach-expectile", type=float, default=0.5, metavar="TAU",
+                        help="proposed: below 0.5, stopping short of the label's approach "
+                             "costs more than flying past it (default 0.5: squared error)")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
@@ -381,7 +435,8 @@ def setup(parser: argparse.ArgumentParser):
             "out": args.out or f"models/nav_{args.model}.pt", "threshold": args.threshold,
             "epochs": args.epochs, "patience": args.patience, "batch_size": args.batch_size,
             "max_samples_per_target": args.samples_per_target, "internal_hw": hw,
-            "val_seeds": args.val_seeds}, "command line")
+            "val_seeds": args.val_seeds, "approach_expectile": args.approach_expectile},
+            "command line")
         meta = train_nav(cfg, progress=not args.no_progress,
                          command="vantage " + " ".join(sys.argv[1:]))
         print(json.dumps({"best_val_loss": meta["best_val_loss"], "epochs": len(meta["log"]),

@@ -136,6 +136,10 @@ def test_nav_training_round_trip(tmp_path, model):
     world.close()
     assert meta["n_train"] == 4 and meta["n_val"] == 4 and len(meta["log"]) == 2
     assert meta["normalizer"]["max_translation_m"] == 6.0
+    if model == "proposed":
+        assert "val_mse_rotation" in meta["log"][-1]
+        header = out.with_suffix(".log.csv").read_text().splitlines()[0]
+        assert header.endswith("val_mse_rotation,val_mse_translation")
     policy = load_policy(out)
     assert policy.name == model
     r, t = policy.propose(np.zeros((240, 420, 3), np.uint8))
@@ -153,6 +157,23 @@ def test_nav_training_round_trip(tmp_path, model):
         torch.save(blob, tmp_path / "old.pt")
         with pytest.raises(DetectorError, match="old.pt: its move set .* earlier Vantage"):
             load_policy(tmp_path / "old.pt")
+
+
+def test_proposal_loss_is_mse_or_an_expectile_on_the_approach():
+    import torch
+
+    from perception.train_nav import proposal_loss
+
+    y = torch.tensor([[0.5, 0.3]])
+    short, past = torch.tensor([[0.5, 0.4]]), torch.tensor([[0.5, 0.2]])  # 0.1 either side
+    mse = torch.nn.functional.mse_loss
+    for pred in (short, past, torch.tensor([[0.6, 0.1]])):
+        assert torch.isclose(proposal_loss(pred, y), mse(pred, y))
+    # tau = 0.2: stopping 0.1 short costs four times flying 0.1 past; rotation unweighted
+    assert torch.isclose(proposal_loss(short, y, 0.2), 4 * proposal_loss(past, y, 0.2))
+    assert torch.isclose(proposal_loss(short, y, 0.2), 1.6 * mse(short, y))
+    rot_off = torch.tensor([[0.6, 0.3]])
+    assert torch.isclose(proposal_loss(rot_off, y, 0.2), mse(rot_off, y))
 
 
 def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):

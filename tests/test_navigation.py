@@ -13,6 +13,7 @@ from perception.navigation import (
     ProposalPolicy,
     RandomPolicy,
     StaticPolicy,
+    baseline_policy,
 )
 from perception.viewpoints import (
     LabelNormalizer,
@@ -142,6 +143,35 @@ def test_policies_propose_in_range():
     assert pol.propose(image) == a[0]
     pol.reseed(4)
     assert pol.propose(image) != a[0]
+    # approach: straight at the target over the whole range, the path stops at its minimum
+    assert baseline_policy("approach", n).propose(image) == (0.0, -45.0)
+    assert trajectory(0.3, 20.0, 0.0, -45.0, min_radius_m=4.0)[-1] == pytest.approx((0.3, 4.0))
+    with pytest.raises(ValueError, match="unknown baseline 'proposed'"):
+        baseline_policy("proposed", n)
+
+
+def test_baselines_take_the_proposed_networks_range(tmp_path):
+    """The teleport evaluation and the companion build random and approach
+    over the range saved in the proposed checkpoint; a damaged one is one
+    clear error."""
+    from companion.models import load_policy
+    from perception.detection import DetectorError
+    from perception.eval_teleport import build_policy
+    from perception.train_nav import NAV_FORMAT, save_nav
+
+    save_nav(tmp_path / "nav_proposed.pt", ProposalNet(), {
+        "format": NAV_FORMAT, "model": "proposed",
+        "normalizer": {"max_rotation_rad": 1.5, "max_translation_m": 30.0}})
+    image = np.zeros((60, 105, 3), np.uint8)
+    assert build_policy("approach", str(tmp_path / "nav_proposed.pt"), 0).propose(image) \
+        == (0.0, -30.0)
+    assert load_policy(tmp_path, "approach").propose(image) == (0.0, -30.0)
+    r, t = load_policy(tmp_path, "random", seed=2).propose(image)
+    assert abs(r) <= 1.5 and abs(t) <= 30.0
+    assert build_policy("approach", None, 0).propose(image) == (0.0, -56.0)  # default range
+    (tmp_path / "nav_proposed.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(DetectorError, match="nav_proposed.pt: no label range readable"):
+        load_policy(tmp_path, "approach")
 
 
 @pytest.mark.slow

@@ -107,7 +107,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--world-seed", type=int, default=0)
     parser.add_argument("--speed-factor", type=float, default=2.0)
     parser.add_argument("--policy", default=None,
-                        choices=["proposed", "classification", "random", "static"],
+                        choices=["proposed", "classification", "random", "static", "approach"],
                         help="default: proposed (random if models/nav_proposed.pt is missing)")
     parser.add_argument("--out", default="out/demo")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds")

@@ -60,7 +60,8 @@ from vantage.procs import json_lines, start_companion, start_sim, stop
 
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
-POLICIES = ("static", "random", "classification", "proposed", "proposed_multi")
+POLICIES = ("static", "random", "classification", "proposed", "proposed_multi",
+            "approach")
 
 
 class SitlEvalConfig(TeleportEvalConfig):
