@@ -29,6 +29,8 @@ import threading
 import time
 from pathlib import Path
 
+from perception import POLICIES
+
 from .active import ActiveConfig, ActivePerception
 from .link import CompanionError, Link, load_key
 from .record import RunRecorder
@@ -160,8 +162,7 @@ def setup(parser: argparse.ArgumentParser):
     add_common(parser)
     parser.add_argument("--mission", type=Path, default=None, help="fly this mission YAML")
     parser.add_argument("--label", default="car", help="class of the object of interest")
-    parser.add_argument("--policy", default="proposed",
-                        choices=["proposed", "classification", "random", "static", "approach"])
+    parser.add_argument("--policy", default="proposed", choices=POLICIES)
     parser.add_argument("--threshold", type=float, default=0.9, help="p_thres")
     parser.add_argument("--trigger-frames", type=int, default=5,
                         help="unsure detections in a row that start active perception")

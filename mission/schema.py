@@ -43,6 +43,7 @@ from typing import Literal
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from perception import POLICIES
 from vantage.configfile import ConfigError, StrictModel, read_yaml
 
 
@@ -81,8 +82,7 @@ class Hold(StrictModel):
 class Perceive(StrictModel):
     label: str = "car"
     threshold: float = Field(0.9, gt=0, le=1)
-    policy: Literal["proposed", "classification", "random", "static",
-                    "approach"] = "proposed"
+    policy: Literal[POLICIES] = "proposed"
     rounds: int = Field(1, ge=1, le=10)
     budget_m: float = Field(math.inf, gt=0)
     budget_s: float = Field(math.inf, gt=0)

@@ -25,6 +25,7 @@ from pydantic import Field
 from vantage.artifacts import write_figure_png, write_text_atomic
 from vantage.configfile import StrictModel
 
+from . import PAPER_POLICIES, POLICIES
 from .detection import ground_truth_confidence
 from .episodes import Episode, summarize
 from .manifold import viewpoint_pose, visible_box
@@ -260,8 +261,7 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
-                  policies=("static", "random", "classification", "proposed",
-                            "approach")) -> None:
+                  policies=POLICIES) -> None:
     parser.add_argument("--mode", choices=list(modes), default="teleport",
                         help="teleport: instant viewpoint changes"
                              + ("; sitl: every episode flown by vantage sim + vantage companion"
@@ -294,7 +294,7 @@ def run_cli(args) -> int:
         over["p_thres"] = args.threshold
     models = Path(args.models)
     over["checkpoint"] = args.checkpoint or str(models / "ssd_vgg.pt")
-    names = args.policies or ["static", "random", "classification", "proposed"]
+    names = args.policies or list(PAPER_POLICIES)
     over["policies"] = {n: (str(models / f"nav_{n}.pt")
                             if n in ("classification", "proposed") else None)
                         for n in names}

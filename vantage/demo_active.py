@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
+from perception import POLICIES
 from vantage.errors import UserError
 from vantage.procs import REPO, json_lines, start_companion, start_sim, stop
 
@@ -107,7 +108,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--world-seed", type=int, default=0)
     parser.add_argument("--speed-factor", type=float, default=2.0)
     parser.add_argument("--policy", default=None,
-                        choices=["proposed", "classification", "random", "static", "approach"],
+                        choices=POLICIES,
                         help="default: proposed (random if models/nav_proposed.pt is missing)")
     parser.add_argument("--out", default="out/demo")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds")

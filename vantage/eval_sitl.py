@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 from pydantic import Field, field_validator
 
+from perception import PAPER_POLICIES
 from perception.episodes import Episode, summarize
 from perception.eval_teleport import (
     PAPER_TABLE_I,
@@ -60,8 +61,7 @@ from vantage.procs import json_lines, start_companion, start_sim, stop
 
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
-POLICIES = ("static", "random", "classification", "proposed", "proposed_multi",
-            "approach")
+POLICIES = PAPER_POLICIES + ("proposed_multi", "approach")
 
 
 class SitlEvalConfig(TeleportEvalConfig):
@@ -634,7 +634,7 @@ def config_from_args(args) -> SitlEvalConfig:
         over["wind_ned_m_s"] = tuple(args.wind)
     if args.turbulence is not None:
         over["turbulence"] = args.turbulence
-    names = args.policies or ["static", "random", "classification", "proposed"]
+    names = args.policies or list(PAPER_POLICIES)
     over["policies"] = {n: None for n in names}
     return validate_mapping(SitlEvalConfig, over, "command line")
 
