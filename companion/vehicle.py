@@ -32,6 +32,9 @@ PX4_MODES: dict[tuple[int, int], str] = {
 MODE_MAIN_SUB = {name: ms for ms, name in PX4_MODES.items()}
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 POS_YAW_MASK = 0b100111111000  # SET_POSITION_TARGET_LOCAL_NED: position + yaw
+# a mode or arming change shows in the next HEARTBEAT (PX4 sends 1 Hz): wait for five,
+# so a link losing 20 % of its packets misses all five once in 3,000 changes
+HEARTBEAT_CONFIRM_S = 5.0
 
 
 def mode_name(custom_mode: int) -> str:
@@ -402,14 +405,15 @@ class Vehicle:
             self.link.command(mavlink.MAV_CMD_DO_SET_MODE,
                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
                               done=lambda: self.tm.mode == name)
-            self.wait_until(lambda: self.tm.mode == name, 3.0, f"mode {name}", check=False)
+            self.wait_until(lambda: self.tm.mode == name, HEARTBEAT_CONFIRM_S, f"mode {name}",
+                            check=False)
         finally:
             self._expected_modes.discard(name)
 
     def arm(self) -> None:
         self.check()
         self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, done=lambda: self.tm.armed)
-        self.wait_until(lambda: self.tm.armed, 3.0, "armed")
+        self.wait_until(lambda: self.tm.armed, HEARTBEAT_CONFIRM_S, "armed")
 
     def takeoff(self, altitude_m: float, timeout_s: float = 30.0) -> None:
         """Arm, take off to ``altitude_m`` above home, wait until within 0.5 m."""

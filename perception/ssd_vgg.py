@@ -6,7 +6,8 @@ pooling (VGG), then ``conv6``/``conv7`` and SSD's auxiliary 1×1 → 3×3/2 laye
 for the coarser scales — but with a stride-2 stem and narrow widths so that
 it runs at ≥ 60 fps at the camera's 420×240 on two CPU threads. Losses
 (matching, hard-negative mining), anchors, NMS and post-processing are
-torchvision's.
+torchvision's; ``detect`` runs the trained network through
+:class:`perception.ssd_infer.FrozenSSD`, which gives the same detections faster.
 
 Feature maps (for 240×420 input): stride 8 (30×53), 16 (15×27), 32 (8×14),
 64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall).
@@ -29,6 +30,7 @@ from torchvision.models.detection.ssd import SSD, SSDHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
+from .ssd_infer import FrozenSSD, frames_tensor
 
 CHECKPOINT_FORMAT = "vantage-ssd-vgg/1"
 
@@ -203,17 +205,6 @@ def model_anchors(config: SSDVGGConfig) -> torch.Tensor:
     return model.anchor_generator(ImageList(x, [tuple(config.image_hw)]), feats)[0]
 
 
-def images_to_tensors(images: Sequence[np.ndarray], hw: tuple[int, int]) -> list[torch.Tensor]:
-    out = []
-    for im in images:
-        validate_image(im, hw)
-        arr = np.ascontiguousarray(im)
-        if not arr.flags.writeable:  # e.g. a decoded frame buffer; torch wants writable
-            arr = arr.copy()
-        out.append(torch.from_numpy(arr).permute(2, 0, 1).float() / 255.0)
-    return out
-
-
 # ------------------------------------------------------------------ checkpoints
 
 
@@ -277,7 +268,8 @@ class SSDVGGDetector(Detector):
     ``SSDVGGDetector(model=..., config=...)`` for a model in memory.
 
     Uses two CPU threads by default (``torch.set_num_threads``), or CUDA when
-    ``device="cuda"`` and one is present.
+    ``device="cuda"`` and one is present. ``detect`` runs :class:`FrozenSSD`, a
+    copy of the weights made here; ``self.model`` is the torchvision ``SSD``.
     """
 
     def __init__(self, checkpoint: str | Path | None = None, model: SSD | None = None,
@@ -294,6 +286,8 @@ class SSDVGGDetector(Detector):
             torch.set_num_threads(threads)
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model = model.to(self.device).eval()
+        # what detect() runs: the same detections, BatchNorm folded, channels-last
+        self.frozen = FrozenSSD(self.model, self.config.image_hw).to(self.device)
         cal = self.meta.get("calibration")
         if calibrate and cal:
             from .calibration import calibration_from_dict
@@ -304,8 +298,9 @@ class SSDVGGDetector(Detector):
     def detect_batch(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
         if len(images) == 0:
             return []
-        tensors = [t.to(self.device) for t in images_to_tensors(images, self.config.image_hw)]
-        outputs = self.model(tensors)
+        for im in images:
+            validate_image(im, self.config.image_hw)
+        outputs = self.frozen(frames_tensor(images, self.device))
         h, w = self.config.image_hw
         results = []
         for out in outputs:

@@ -67,6 +67,36 @@ def test_registry_and_bad_inputs():
     assert det.detect_batch([]) == []
 
 
+def test_frozen_ssd_gives_torchvision_ssd_detections():
+    """detect() runs FrozenSSD (BatchNorm folded, channels-last, candidates-only
+    decoding): the boxes, scores and labels must be SSD.forward's in eval mode."""
+    torch.manual_seed(0)
+    model = build_model(TINY)
+    for m in model.modules():  # BatchNorm with non-trivial statistics to fold
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    model.eval()
+    det = SSDVGGDetector(model=model, config=TINY, calibrate=False)
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (240, 420, 3), dtype=np.uint8) for _ in range(3)]
+    frames[2].setflags(write=False)  # e.g. a decoded video buffer
+    with torch.no_grad():
+        ref = model([torch.from_numpy(f.copy()).permute(2, 0, 1).float() / 255 for f in frames])
+    got = det.detect_batch(frames)
+    assert sum(len(r["scores"]) for r in ref) >= 30  # an untrained net: many candidates
+    for r, dets in zip(ref, got, strict=True):
+        assert [det.classes[int(k) - 1] for k in r["labels"]] == [d.label for d in dets]
+        np.testing.assert_allclose([d.score for d in dets], r["scores"].numpy(), atol=1e-5)
+        np.testing.assert_allclose([d.box_xyxy for d in dets],
+                                   r["boxes"].numpy().clip(0, [420, 240, 420, 240]), atol=1e-3)
+    model.head.classification_head.module_list[0].bias.data += 5.0  # a copy was frozen
+    np.testing.assert_allclose([d.score for d in det.detect(frames[0])],
+                               [d.score for d in got[0]], atol=1e-5)
+
+
 def test_ground_truth_confidence_rule():
     dets = [Detection("car", 0.8, (0, 0, 10, 10)), Detection("car", 0.95, (50, 50, 60, 60)),
             Detection("person", 0.99, (0, 0, 10, 10))]
