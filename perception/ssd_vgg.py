@@ -84,6 +84,7 @@ class VGGBackbone(nn.Module):
 
     def __init__(self, widths: Sequence[int], extra_width: int):
         super().__init__()
+        self.channels_last = False
         w1, w2, w3, w4, w5 = widths
         # stem: stride 2, then VGG blocks with pooling
         self.block1 = nn.Sequential(*_conv(3, w1, stride=2), *_conv(w1, w1),
@@ -106,6 +107,8 @@ class VGGBackbone(nn.Module):
         ])
 
     def forward(self, x: torch.Tensor) -> OrderedDict:
+        if self.channels_last:  # training sets it: oneDNN's fast path on a CPU
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.block1(x)
         f8 = self.block2(x)
         x = self.conv67(self.block3(f8))

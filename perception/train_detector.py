@@ -116,6 +116,10 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
     model = build_model(model_cfg)
     if init_model is not None:
         model.load_state_dict(init_model.state_dict())
+    # channels-last: a training step takes ~380 ms against ~490 ms in NCHW (batch 16,
+    # 2 threads); the weights are the same numbers in another memory order
+    model.backbone.channels_last = True
+    model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     if cfg.max_steps_per_epoch:
