@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from flightsim.frames import LocalFrame
 
 from .link import LinkTimeout, mavlink
-from .vehicle import PilotOverride, Vehicle
+from .vehicle import HEARTBEAT_CONFIRM_S, PilotOverride, Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +90,7 @@ def fly_orbit(vehicle: Vehicle, centre_ne_m: tuple[float, float], radius_m: floa
                            math.nan, round(lat * 1e7), round(lon * 1e7),
                            altitude_m if altitude_m is not None else math.nan,
                            done=lambda: tm.mode == "ORBIT")
-        v.wait_until(lambda: tm.mode == "ORBIT", 3.0, "mode ORBIT")
+        v.wait_until(lambda: tm.mode == "ORBIT", HEARTBEAT_CONFIRM_S, "mode ORBIT")
     finally:
         v._expected_modes.discard("ORBIT")
     if owned:
