@@ -141,11 +141,13 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
                                REPO / "mission" / "examples" / "demo.yaml", tmp_path / "run")
         events = Path(tmp_path / "run" / "events.jsonl")
         deadline = time.monotonic() + 240
-        mid_arc = False
+        mid_arc, mode_before = False, None
         while time.monotonic() < deadline and not mid_arc and comp.poll() is None:
             time.sleep(0.2)
-            while gcs.recv_match(blocking=False) is not None:
-                pass  # only what the vehicle says after the kill is read below
+            # only what the vehicle says after the kill is kept below; before it, the mode
+            while (m := gcs.recv_match(blocking=False)) is not None:
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    mode_before = mavutil.mode_string_v10(m)
             if events.exists():
                 mid_arc = any(json.loads(x).get("kind") == "goto" and
                               json.loads(x).get("waypoint") == "a2"
@@ -167,7 +169,11 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
                     modes.append(mode)
                 armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         print(modes, texts)
-        assert modes[0] == "OFFBOARD" and "LOITER" in modes[1], modes  # Hold is AUTO.LOITER
+        # the failsafe (COM_OF_LOSS_T 1 s of sim, 0.5 s wall here) may come before the
+        # next heartbeat (1 Hz of sim): the first one after the kill may show Hold already
+        assert mode_before == "OFFBOARD", mode_before
+        after = modes[1:] if modes[0] == "OFFBOARD" else modes
+        assert "LOITER" in after[0], modes  # Hold is AUTO.LOITER
         assert modes[-1] == "LAND" and not armed, (modes, armed)
         assert any("offboard control lost" in t for t in texts), texts
         assert not any("collision" in t.lower() for t in texts), texts
