@@ -32,8 +32,9 @@ PX4_MODES: dict[tuple[int, int], str] = {
 MODE_MAIN_SUB = {name: ms for ms, name in PX4_MODES.items()}
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 POS_YAW_MASK = 0b100111111000  # SET_POSITION_TARGET_LOCAL_NED: position + yaw
-# a mode or arming change shows in the next HEARTBEAT (PX4 sends 1 Hz): wait for five,
-# so a link losing 20 % of its packets misses all five once in 3,000 changes
+# a mode or arming change shows in the next HEARTBEAT (PX4 sends 1 Hz): 5 s holds four
+# or five, so a link losing 20 % of its packets misses them all once in 600-3,000
+# changes (with 3 s: once in 25-125)
 HEARTBEAT_CONFIRM_S = 5.0
 
 
