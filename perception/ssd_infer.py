@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 
-import numpy as np
 import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
@@ -110,8 +109,3 @@ class FrozenSSD(nn.Module):
         keep = keep[: self.detections_per_img]
         return {"boxes": boxes_t[keep], "scores": scores_t[keep], "labels": labels_t[keep]}
 
-
-def frames_tensor(images, device: torch.device) -> torch.Tensor:
-    """A list of HxWx3 uint8 arrays (validated by the caller) as one ``[N, H, W, 3]``
-    uint8 tensor on ``device``."""
-    return torch.from_numpy(np.stack(images)).to(device)

@@ -30,7 +30,7 @@ from torchvision.models.detection.ssd import SSD, SSDHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
-from .ssd_infer import FrozenSSD, frames_tensor
+from .ssd_infer import FrozenSSD
 
 CHECKPOINT_FORMAT = "vantage-ssd-vgg/1"
 
@@ -290,7 +290,7 @@ class SSDVGGDetector(Detector):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model = model.to(self.device).eval()
         # what detect() runs: the same detections, BatchNorm folded, channels-last
-        self.frozen = FrozenSSD(self.model, self.config.image_hw).to(self.device)
+        self.frozen = FrozenSSD(self.model, self.config.image_hw)
         cal = self.meta.get("calibration")
         if calibrate and cal:
             from .calibration import calibration_from_dict
@@ -303,14 +303,10 @@ class SSDVGGDetector(Detector):
             return []
         for im in images:
             validate_image(im, self.config.image_hw)
-        outputs = self.frozen(frames_tensor(images, self.device))
-        h, w = self.config.image_hw
+        outputs = self.frozen(torch.from_numpy(np.stack(images)).to(self.device))
         results = []
         for out in outputs:
-            # the transform's resize round trip can overshoot the border by ~1e-5 px
-            boxes = out["boxes"].cpu().numpy()
-            np.clip(boxes[:, 0::2], 0.0, w, out=boxes[:, 0::2])
-            np.clip(boxes[:, 1::2], 0.0, h, out=boxes[:, 1::2])
+            boxes = out["boxes"].cpu().numpy()  # clipped to the frame by FrozenSSD
             scores = out["scores"].cpu().numpy()
             labels = out["labels"].cpu().numpy()
             dets = [Detection(self.classes[int(lab) - 1], float(s),
