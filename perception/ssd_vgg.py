@@ -43,6 +43,9 @@ class SSDVGGConfig:
     image_hw: tuple[int, int] = (240, 420)
     widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
     extra_width: int = 64
+    # top-down: the stride-16 features, upsampled, added into the stride-8 map
+    # (as in FPN) before a 3×3 convolution; False in checkpoints made before it
+    top_down: bool = False
     scales: tuple[float, ...] = (0.035, 0.08, 0.16, 0.32, 0.6, 0.9)
     aspect_ratios: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3), (2, 3), (2,), (2,))
     # per feature map, anchors as (w, h) in pixels (perception.anchors); when
@@ -82,7 +85,7 @@ class VGGBackbone(nn.Module):
     ``forward(x: Tensor[N, 3, H, W]) -> OrderedDict`` of five feature maps.
     """
 
-    def __init__(self, widths: Sequence[int], extra_width: int):
+    def __init__(self, widths: Sequence[int], extra_width: int, top_down: bool = False):
         super().__init__()
         self.channels_last = False
         w1, w2, w3, w4, w5 = widths
@@ -105,6 +108,12 @@ class VGGBackbone(nn.Module):
             nn.Sequential(nn.Conv2d(e, e // 2, 1), nn.ReLU(inplace=True),
                           *_conv(e // 2, e, stride=2)),                        # /128
         ])
+        # the stride-8 map is five convolutions deep: a far person there is a
+        # few pixels of colour without context. The top-down path gives it the
+        # stride-16 map's (a receptive field three times as wide).
+        self.lateral = (nn.Sequential(nn.Conv2d(w5, w3, 1, bias=False), nn.BatchNorm2d(w3))
+                        if top_down else None)
+        self.smooth = nn.Sequential(*_conv(w3, w3)) if top_down else None
 
     def forward(self, x: torch.Tensor) -> OrderedDict:
         if self.channels_last:  # training sets it: oneDNN's fast path on a CPU
@@ -112,6 +121,9 @@ class VGGBackbone(nn.Module):
         x = self.block1(x)
         f8 = self.block2(x)
         x = self.conv67(self.block3(f8))
+        if self.lateral is not None:
+            up = nn.functional.interpolate(self.lateral(x), size=f8.shape[-2:], mode="nearest")
+            f8 = self.smooth(f8 + up)
         out = OrderedDict([("0", f8), ("1", x)])
         for i, layer in enumerate(self.extras):
             x = layer(x)
@@ -165,7 +177,7 @@ class FixedSizeTransform(GeneralizedRCNNTransform):
 
 
 def build_model(config: SSDVGGConfig) -> SSD:
-    backbone = VGGBackbone(config.widths, config.extra_width)
+    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down)
     wh = config.anchor_wh_px
     if wh is not None and len(wh) != 5:
         raise ValueError(f"anchor_wh_px: {len(wh)} feature maps, the backbone has 5")
@@ -191,7 +203,7 @@ def build_model(config: SSDVGGConfig) -> SSD:
 
 def feature_grid_hw(config: SSDVGGConfig) -> list[tuple[int, int]]:
     """The five feature maps' (rows, cols) at the configured input size."""
-    backbone = VGGBackbone(config.widths, config.extra_width).eval()
+    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down).eval()
     with torch.no_grad():
         feats = backbone(torch.zeros(1, 3, *config.image_hw))
     return [tuple(f.shape[-2:]) for f in feats.values()]

@@ -48,6 +48,7 @@ class TrainConfig(StrictModel):
     seed: int = 0
     widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
     extra_width: int = 64
+    top_down: bool = Field(True, description="FPN-style top-down path into the stride-8 map")
     flip: bool = True
     photometric: float = Field(0.3, ge=0, le=1, description="jitter strength")
     calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
@@ -100,7 +101,7 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
     train_set = CocoDetectionDataset(cfg.data, "train")
     val_set = CocoDetectionDataset(cfg.data, "val")
     model_cfg = SSDVGGConfig(classes=train_set.classes, widths=tuple(cfg.widths),
-                             extra_width=cfg.extra_width)
+                             extra_width=cfg.extra_width, top_down=cfg.top_down)
     init_model = None
     if cfg.init:
         from .ssd_vgg import load_checkpoint

@@ -1,6 +1,7 @@
 """Detector interface, ssd-vgg training/checkpoints/ONNX, calibration, HOG."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -67,11 +68,13 @@ def test_registry_and_bad_inputs():
     assert det.detect_batch([]) == []
 
 
-def test_frozen_ssd_gives_torchvision_ssd_detections():
+@pytest.mark.parametrize("top_down", [False, True])
+def test_frozen_ssd_gives_torchvision_ssd_detections(top_down):
     """detect() runs FrozenSSD (BatchNorm folded, channels-last, candidates-only
     decoding): the boxes, scores and labels must be SSD.forward's in eval mode."""
     torch.manual_seed(0)
-    model = build_model(TINY)
+    config = replace(TINY, top_down=top_down)
+    model = build_model(config)
     for m in model.modules():  # BatchNorm with non-trivial statistics to fold
         if isinstance(m, torch.nn.BatchNorm2d):
             m.running_mean.uniform_(-0.5, 0.5)
@@ -79,7 +82,7 @@ def test_frozen_ssd_gives_torchvision_ssd_detections():
             m.weight.data.uniform_(0.5, 1.5)
             m.bias.data.uniform_(-0.2, 0.2)
     model.eval()
-    det = SSDVGGDetector(model=model, config=TINY, calibrate=False)
+    det = SSDVGGDetector(model=model, config=config, calibrate=False)
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, (240, 420, 3), dtype=np.uint8) for _ in range(3)]
     frames[2].setflags(write=False)  # e.g. a decoded video buffer
