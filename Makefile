@@ -29,10 +29,10 @@ bench: $(STAMP)
 
 # Rebuild the shipped detector from scratch: the dataset of eight training worlds
 # (configs/detection/train.yaml, 5,600 train + 600 val images, ~3 min with 2 workers), then 14
-# epochs from scratch with anchors fitted to the training boxes (42 min on 2 cores
-# since training runs channels-last; 61 min before, in a slow spell of the VM;
-# models/README.md). `--anchors torchvision` trains with
-# SSD's own anchors instead (the detector shipped until 16 Dec, ~35 min)
+# epochs from scratch with anchors fitted to the training boxes and the top-down
+# path (38 min on 2 cores, 17 Dec; channels-last training; models/README.md).
+# `--anchors torchvision` trains with SSD's own anchors instead (the detector
+# shipped until 16 Dec, ~35 min)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
 	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14

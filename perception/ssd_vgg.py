@@ -10,7 +10,9 @@ torchvision's; ``detect`` runs the trained network through
 :class:`perception.ssd_infer.FrozenSSD`, which gives the same detections faster.
 
 Feature maps (for 240×420 input): stride 8 (30×53), 16 (15×27), 32 (8×14),
-64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall).
+64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall). With
+``top_down`` (the shipped detector's) the stride-16 features are upsampled and
+added into the stride-8 map, as in FPN.
 """
 
 from __future__ import annotations

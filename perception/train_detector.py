@@ -107,8 +107,10 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
         from .ssd_vgg import load_checkpoint
 
         init_model, init_cfg, _ = load_checkpoint(cfg.init)
-        if init_cfg.classes != model_cfg.classes or init_cfg.widths != model_cfg.widths:
-            raise ValueError(f"{cfg.init}: classes/widths differ from this training config")
+        if (init_cfg.classes, init_cfg.widths, init_cfg.top_down) != (
+                model_cfg.classes, model_cfg.widths, model_cfg.top_down):
+            raise ValueError(f"{cfg.init}: classes/widths/top_down differ from this training "
+                             "config")
         model_cfg = init_cfg  # a warm start keeps the architecture, anchors included
     elif cfg.anchors == "fit":
         model_cfg = replace(model_cfg, anchor_wh_px=fitted_anchors(train_set, model_cfg,
@@ -311,6 +313,9 @@ def setup(parser: argparse.ArgumentParser):
                              "torchvision: SSD's scales x aspect ratios, relative to W and H")
     parser.add_argument("--n-anchors", type=int, default=26,
                         help="anchors per location summed over the five maps (default 26)")
+    parser.add_argument("--top-down", action=argparse.BooleanOptionalAction, default=True,
+                        help="FPN-style path from the stride-16 map into the stride-8 one "
+                             "(default: on; --no-top-down for the detector shipped until 17 Dec)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
     parser.add_argument("--no-progress", action="store_true")
@@ -327,7 +332,7 @@ def setup(parser: argparse.ArgumentParser):
             "data": args.data, "out": args.out, "epochs": args.epochs,
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration, "anchors": args.anchors,
-            "n_anchors": args.n_anchors}, "command line")
+            "n_anchors": args.n_anchors, "top_down": args.top_down}, "command line")
         result = train(cfg, progress=not args.no_progress, command="vantage " +
                        " ".join(sys.argv[1:]))
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")
