@@ -37,9 +37,11 @@ models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
 	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14
 
-# Rebuild the shipped navigation networks from the shipped detector: the training
-# manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~35 min on
-# 2 cores), then the proposed network and the classification baseline (ResNet-18
+# Rebuild the navigation networks from the shipped detector (on 17 Dec's detector
+# they end >= 0.9 less often than the shipped pair, which came from the detector
+# of commit a382493; models/README.md): the training
+# manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~10 min on
+# 2 cores, 17 Dec), then the proposed network and the classification baseline (ResNet-18
 # at a 96x168 internal size, 120 views per target; see models/README.md). Labels
 # point to the nearest viewpoint >= 0.95: deeper inside the region the pipeline
 # counts as sure (0.9), measured better than 0.9 labels (docs/navigation.md)

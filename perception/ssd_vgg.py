@@ -110,9 +110,9 @@ class VGGBackbone(nn.Module):
             nn.Sequential(nn.Conv2d(e, e // 2, 1), nn.ReLU(inplace=True),
                           *_conv(e // 2, e, stride=2)),                        # /128
         ])
-        # the stride-8 map is five convolutions deep: a far person there is a
-        # few pixels of colour without context. The top-down path gives it the
-        # stride-16 map's (a receptive field three times as wide).
+        # the stride-8 map is five convolutions deep (a receptive field of 53 px):
+        # a far person there is a few pixels of colour without context. The
+        # top-down path gives it the stride-16 map's (189 px).
         self.lateral = (nn.Sequential(nn.Conv2d(w5, w3, 1, bias=False), nn.BatchNorm2d(w3))
                         if top_down else None)
         self.smooth = nn.Sequential(*_conv(w3, w3)) if top_down else None
