@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean models nav-models table1 table1-flown
+.PHONY: demo test lint bench venv clean models nav-models table1 table1-flown headroom
 
 $(STAMP): requirements.txt requirements-dev.txt setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -58,6 +58,12 @@ TABLE1_POLICIES := static random classification proposed approach
 table1: $(STAMP)
 	$(BIN)/vantage eval --mode teleport --episodes 100 --policies $(TABLE1_POLICIES) \
 		--out out/eval
+
+# The headroom of one proposal (~12 min): the oracle renders 49 moves from each
+# spawn and keeps the best; approach beside it (docs/navigation.md section 5)
+headroom: $(STAMP)
+	$(BIN)/vantage eval --mode teleport --episodes 100 --policies approach oracle \
+		--out out/eval_headroom
 
 # Table I flown: every episode through vantage sim + vantage companion processes
 # (~30 min on 2 cores, a job per core; docs/table1_flown.md)

@@ -42,6 +42,11 @@ class TeleportEvalConfig(StrictModel):
     max_radius_m: float = 60.0
     max_spawn_tries: int = Field(200, ge=1)
     seed: int = Field(0, ge=0, description="spawns and the random policy")
+    # the moves the oracle reference renders from each spawn (7 x 7 by default)
+    oracle_rotations_rad: tuple[float, ...] = Field(
+        (-0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75), min_length=1)
+    oracle_translations_m: tuple[float, ...] = Field(
+        (-56.0, -40.0, -25.0, -12.0, 0.0, 6.0, 15.0), min_length=1)
     checkpoint: str = "models/ssd_vgg.pt"
     policies: dict[str, str | None] = {"static": None, "random": None,
                                        "classification": "models/nav_classification.pt",
@@ -85,6 +90,38 @@ def spawns(cfg: TeleportEvalConfig, detector, progress=None) -> list[dict]:
     return out
 
 
+def phase3(world, target, detector, spawn, rot, trans, cfg: TeleportEvalConfig,
+           seen: dict | None = None) -> tuple[float, str, float]:
+    """Phase 3 of one proposal from ``spawn``: (best confidence, where, path m).
+    ``seen`` caches confidences by viewpoint, for moves that share points."""
+    best, best_at = spawn["initial"], "start"
+    pts = trajectory(spawn["angle_rad"], spawn["radius_m"], rot, trans,
+                     min_radius_m=cfg.min_radius_m)
+    for name, (a, r) in zip(("a1", "a2", "a3", "a4", "end"), pts, strict=True):
+        key = (round(a, 6), round(r, 6))
+        if seen is not None and key in seen:
+            c = seen[key]
+        else:
+            c = confidence_at(world, target, detector, a, r, cfg.altitude_m)[1]
+            if seen is not None:
+                seen[key] = c
+        if c > best:
+            best, best_at = c, name
+    return best, best_at, abs(spawn["radius_m"] * rot) + abs(pts[-1][1] - spawn["radius_m"])
+
+
+class OracleReference:
+    """Not a policy a vehicle can run: from each spawn it renders Phase 3 of
+    every move in a grid and keeps the one that ends best (the shortest path
+    among ties). Its share ending >= p_thres is the headroom of any policy that
+    makes one proposal from that grid; the cost is a render per point."""
+
+    name = "oracle"
+
+    def __init__(self, rotations_rad, translations_m):
+        self.moves = [(float(r), float(t)) for r in rotations_rad for t in translations_m]
+
+
 def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list, details=None,
                  progress=None) -> list[Episode]:
     from flightsim.world import World
@@ -96,15 +133,16 @@ def run_episodes(cfg: TeleportEvalConfig, detector, policy, spawn_list, details=
                 t = world.targets[s["target"]]
                 image, c0 = confidence_at(world, t, detector, s["angle_rad"], s["radius_m"],
                                           cfg.altitude_m)
-                rot, trans = policy.propose(image)
-                best, best_at = c0, "start"
-                pts = trajectory(s["angle_rad"], s["radius_m"], rot, trans,
-                                 min_radius_m=cfg.min_radius_m)
-                for name, (a, r) in zip(("a1", "a2", "a3", "a4", "end"), pts, strict=True):
-                    _, c = confidence_at(world, t, detector, a, r, cfg.altitude_m)
-                    if c > best:
-                        best, best_at = c, name
-                path = abs(s["radius_m"] * rot) + abs(pts[-1][1] - s["radius_m"])
+                spawn = {**s, "initial": c0}
+                if isinstance(policy, OracleReference):
+                    seen: dict = {}
+                    tried = [(phase3(world, t, detector, spawn, r, tr, cfg, seen), (r, tr))
+                             for r, tr in policy.moves]
+                    (best, best_at, path), (rot, trans) = max(
+                        tried, key=lambda x: (x[0][0], -x[0][2]))
+                else:
+                    rot, trans = policy.propose(image)
+                    best, best_at, path = phase3(world, t, detector, spawn, rot, trans, cfg)
                 eps.append(Episode(initial=c0, final=best, path_m=path))
                 if details is not None:
                     details.append({"rotation_rad": float(rot), "translation_m": float(trans),
@@ -144,7 +182,9 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
 
     range_ref = cfg.policies.get("proposed") or _default_nav_ref()
     # every policy is built (its checkpoint checked) before the detector and the first render
-    policies = {name: build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
+    policies = {name: OracleReference(cfg.oracle_rotations_rad, cfg.oracle_translations_m)
+                if name == "oracle" else
+                build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
     detector = detector or create("ssd-vgg", checkpoint=cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
@@ -261,7 +301,7 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
-                  policies=POLICIES) -> None:
+                  policies=POLICIES + ("oracle",)) -> None:
     parser.add_argument("--mode", choices=list(modes), default="teleport",
                         help="teleport: instant viewpoint changes"
                              + ("; sitl: every episode flown by vantage sim + vantage companion"
@@ -270,7 +310,10 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
     parser.add_argument("--world-seed", type=int, nargs="+", default=None,
                         help="evaluation world seeds (default 200..204)")
     parser.add_argument("--policies", nargs="+", default=None, choices=list(policies),
-                        help="which policies (default static random classification proposed)")
+                        help="which policies (default static random classification proposed); "
+                             "also approach (fly at the target) and, in teleport, oracle (the "
+                             "best of 49 moves rendered from each spawn: the headroom, ~7 s "
+                             "an episode)")
     parser.add_argument("--models", default="models",
                         help="folder with ssd_vgg.pt, nav_proposed.pt and nav_classification.pt")
     parser.add_argument("--checkpoint", default=None,

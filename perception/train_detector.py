@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, PositiveInt
 
 from vantage.artifacts import write_bytes_atomic, write_text_atomic
 from vantage.configfile import StrictModel
@@ -46,8 +46,10 @@ class TrainConfig(StrictModel):
     lr: float = Field(2e-3, gt=0, le=1)
     weight_decay: float = Field(1e-4, ge=0)
     seed: int = 0
-    widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
-    extra_width: int = 64
+    widths: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (
+        16, 24, 32, 48, 64)
+    extra_width: int = Field(64, ge=2, multiple_of=2,
+                             description="the auxiliary layers' width (their 1x1 convs take half)")
     top_down: bool = Field(True, description="FPN-style top-down path into the stride-8 map")
     flip: bool = True
     photometric: float = Field(0.3, ge=0, le=1, description="jitter strength")
@@ -316,6 +318,11 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--top-down", action=argparse.BooleanOptionalAction, default=True,
                         help="FPN-style path from the stride-16 map into the stride-8 one "
                              "(default: on; --no-top-down for the detector shipped until 17 Dec)")
+    parser.add_argument("--widths", type=int, nargs=5, default=[16, 24, 32, 48, 64],
+                        metavar="W", help="channels of the stem, the stride-4 block, the "
+                        "stride-8 map, the stride-16 block and conv6/7 (default 16 24 32 48 64)")
+    parser.add_argument("--extra-width", type=int, default=64,
+                        help="channels of the stride-32, 64 and 128 maps (default 64)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
     parser.add_argument("--no-progress", action="store_true")
@@ -332,7 +339,8 @@ def setup(parser: argparse.ArgumentParser):
             "data": args.data, "out": args.out, "epochs": args.epochs,
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration, "anchors": args.anchors,
-            "n_anchors": args.n_anchors, "top_down": args.top_down}, "command line")
+            "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
+            "extra_width": args.extra_width}, "command line")
         result = train(cfg, progress=not args.no_progress, command="vantage " +
                        " ".join(sys.argv[1:]))
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")

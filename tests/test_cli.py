@@ -91,6 +91,25 @@ def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path
     assert "Traceback" not in r.stderr and not (tmp_path / "e").exists()
 
 
+def test_eval_refuses_a_policy_outside_its_mode(tmp_path):
+    for mode, policy, says in (("sitl", "oracle", "teleport only"),
+                               ("teleport", "proposed_multi", "flown only")):
+        r = vantage("eval", "--mode", mode, "--policies", policy, "--episodes", "1",
+                    "--out", str(tmp_path / mode))
+        assert r.returncode == 2 and says in r.stderr, (mode, r.stderr)
+        assert "Traceback" not in r.stderr and not (tmp_path / mode).exists()
+
+
+def test_train_detector_rejects_bad_widths(tmp_path):
+    for flags, says in ((["--widths", "16", "24", "0", "48", "64"],
+                         "widths[2]: Input should be greater than 0"),
+                        (["--extra-width", "63"], "extra_width: Input should be a multiple of 2")):
+        r = vantage("train", "detector", "--data", str(tmp_path), "--out",
+                    str(tmp_path / "m.pt"), *flags)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr and not (tmp_path / "m.pt").exists()
+
+
 def test_train_nav_rejects_a_bad_internal_size():
     r = vantage("train", "nav", "--internal-size", "12xfoo")
     assert r.returncode == 2 and "--internal-size" in r.stderr and "Traceback" not in r.stderr

@@ -195,6 +195,26 @@ def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
     assert (tmp_path / "teleport_success_vs_initial.png").stat().st_size > 10_000
 
 
+def test_teleport_oracle_keeps_the_best_move_of_its_grid(tmp_path, monkeypatch):
+    from flightsim.world import World
+    from perception.eval_teleport import TeleportEvalConfig, evaluate, phase3
+
+    world, oracle = oracle_world(monkeypatch, gain=1.0)
+    cfg = TeleportEvalConfig(seeds=(0,), episodes=3, altitude_m=2.0, min_radius_m=5.0,
+                             max_radius_m=15.0, policies={"static": None, "oracle": None},
+                             oracle_rotations_rad=(-0.4, 0.4), oracle_translations_m=(-6.0, 3.0))
+    result = evaluate(cfg, tmp_path, progress=False, detector=oracle, command="test")
+    moves = [(r, t) for r in (-0.4, 0.4) for t in (-6.0, 3.0)]
+    for s, e in zip(result["spawns"], result["episodes"]["oracle"], strict=True):
+        assert (e["rotation_rad"], e["translation_m"]) in moves
+        # each move rendered on its own, with no shared cache: the oracle kept the best
+        with World.load("tiny") as w:
+            each = [phase3(w, w.targets[s["target"]], oracle, s, r, t, cfg)[0] for r, t in moves]
+        assert e["final"] == pytest.approx(max(each)) and e["final"] >= e["initial"]
+    world.close()
+    assert result["table"]["oracle"]["success_rate"] >= result["table"]["static"]["success_rate"]
+
+
 @pytest.mark.slow
 def test_parallel_build_matches_the_serial_one(tmp_path):
     """Two worker processes (spawned, each with its own world and detector) fill

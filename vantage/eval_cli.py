@@ -13,7 +13,7 @@ from vantage.errors import UserError
 def setup(parser: argparse.ArgumentParser):
     from vantage.eval_sitl import POLICIES
 
-    eval_teleport.add_arguments(parser, modes=("teleport", "sitl"), policies=POLICIES)
+    eval_teleport.add_arguments(parser, modes=("teleport", "sitl"), policies=POLICIES + ("oracle",))
     g = parser.add_argument_group(
         "flown (--mode sitl)",
         "each (spawn, policy) is flown by vantage sim + vantage companion processes; "
@@ -39,6 +39,9 @@ def setup(parser: argparse.ArgumentParser):
 
     def run(args) -> int:
         if args.mode == "sitl":
+            if args.policies and "oracle" in args.policies:
+                raise UserError("oracle (every move rendered from the spawn) is teleport only: "
+                                "use --mode teleport")
             from vantage.eval_sitl import run_cli
 
             return run_cli(args)
