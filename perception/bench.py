@@ -4,7 +4,8 @@
 conversion, network, NMS, calibration) on real 420×240 frames from the val
 worlds, on 2 CPU threads. ``map50``/``map`` and ``ece_*`` are recomputed on the
 val split when the dataset folder is present, else read from the checkpoint's
-metadata (measured when it was trained) and marked so.
+metadata (measured when it was trained) and marked so. ``--data`` names
+another folder, such as the evaluation worlds' (configs/detection/evalworlds.yaml).
 """
 
 from __future__ import annotations
@@ -29,13 +30,18 @@ def _held_out_ece(det, val, dets, scores, correct):
     return round(expected_calibration_error(held, correct), 4)
 
 
-def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str = "data/detection",
+def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = None,
                    frames: int = 200) -> dict:
+    """``data``: a ``vantage data detection`` folder whose val split measures
+    quality; by default ``data/detection`` where present, else the metadata."""
     from .calibration import expected_calibration_error
     from .coco import CocoDetectionDataset
     from .evaluate_detector import evaluate, run_detector, score_correct_pairs
     from .ssd_vgg import SSDVGGDetector
 
+    if data is not None and not (Path(data) / "val.json").exists():
+        raise ValueError(f"{data}: no val.json there (a folder made by vantage data detection)")
+    data = data or "data/detection"
     det = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu")
     have_data = (Path(data) / "val.json").exists()
     if have_data:

@@ -38,6 +38,10 @@ def test_bad_flag_value_is_one_clear_line_and_exit_2():
     assert "side_m" in r.stderr and "Traceback" not in r.stderr
     r = vantage("bench", "sim", "--seconds", "-1")
     assert r.returncode == 2 and "--seconds" in r.stderr
+    r = vantage("bench", "detector", "--data", "/nonexistent/set")
+    assert r.returncode == 2 and "/nonexistent/set: no val.json" in r.stderr, r.stderr
+    r = vantage("bench", "sim", "--data", "data/detection")
+    assert r.returncode == 2 and "bench sim takes no --data" in r.stderr, r.stderr
     for flag, value in (("--detect-hz", "0"), ("--detect-hz", "nan"), ("--trigger-frames", "0")):
         r = vantage("companion", flag, value)  # refused before connecting to anything
         assert r.returncode == 2 and flag in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -33,6 +33,9 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds to fly")
     parser.add_argument("--repeats", type=int, default=None, help="best of N runs")
     parser.add_argument("--checkpoint", default=None, help="model to measure (detector, nav)")
+    parser.add_argument("--data", default=None,
+                        help="detector: the dataset folder whose val split measures mAP and "
+                             "ECE (default data/detection)")
     parser.add_argument("--out", default=None,
                         help="also write the JSON object to this file (all: the folder)")
     return run
@@ -129,9 +132,9 @@ def markdown(combined: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.name == "all":
-        if any(v is not None for v in (args.seconds, args.repeats, args.checkpoint)):
+        if any(v is not None for v in (args.seconds, args.repeats, args.checkpoint, args.data)):
             raise ValueError("bench all runs every bench with its defaults; "
-                             "--seconds/--repeats/--checkpoint are for one bench")
+                             "--seconds/--repeats/--checkpoint/--data are for one bench")
         combined = run_all(out_dir=args.out or "bench",
                            progress=(lambda m: None) if args.json else print)
         if not args.json:
@@ -152,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
         kwargs["repeats"] = args.repeats
     if args.checkpoint is not None:
         kwargs["checkpoint"] = args.checkpoint
+    if args.data is not None:
+        kwargs["data"] = args.data
     accepted = inspect.signature(bench).parameters
     unknown = [k for k in kwargs if k not in accepted]
     if unknown:
