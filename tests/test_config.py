@@ -51,3 +51,24 @@ def test_overrides_merge_nested(tmp_path):
     path = write(tmp_path, "home:\n  lat_deg: 10\n  lon_deg: 20\n")
     c = VehicleConfig.from_yaml(path, home={"lon_deg": 21.0}, seed=4)
     assert (c.home.lat_deg, c.home.lon_deg, c.seed) == (10.0, 21.0, 4)
+
+
+def test_every_shipped_world_dataset_and_manifold_config_validates():
+    from pathlib import Path
+
+    from flightsim.worldconfig import load_world_config
+    from perception.dataset_detection import DetectionDatasetConfig
+    from perception.manifold import ManifoldConfig
+    from vantage.configfile import load_yaml
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    worlds = sorted((root / "worlds").glob("*.yaml"))
+    assert {p.stem for p in worlds} >= {"train", "eval", "train_dr"}
+    for p in worlds:
+        assert load_world_config(p.stem).name == p.stem
+    for kind, model in (("detection", DetectionDatasetConfig), ("manifold", ManifoldConfig)):
+        files = sorted((root / kind).glob("*.yaml"))
+        assert files
+        for p in files:
+            cfg = load_yaml(model, p)
+            load_world_config(cfg.world)  # each names a world that exists
