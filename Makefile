@@ -59,7 +59,7 @@ table1: $(STAMP)
 	$(BIN)/vantage eval --mode teleport --episodes 100 --policies $(TABLE1_POLICIES) \
 		--out out/eval
 
-# The headroom of one proposal (~12 min): the oracle renders 49 moves from each
+# The headroom of one proposal (~15 min): the oracle renders 49 moves from each
 # spawn and keeps the best; approach beside it (docs/navigation.md section 5)
 headroom: $(STAMP)
 	$(BIN)/vantage eval --mode teleport --episodes 100 --policies approach oracle \

@@ -7,7 +7,9 @@ the target detected with confidence below ``p_thres`` (and above 0). The
 policy proposes a move from the image; the camera visits the trajectory's
 points a1…a4 and the end (arc at the current radius, then the radial leg),
 detecting at each; the final confidence is the best seen (points that did not
-improve are discarded). Every policy sees the same spawns.
+improve are discarded). Every policy sees the same spawns. The ``oracle``
+reference renders a grid of moves from each spawn and keeps the best: the
+headroom of one proposal, not a policy.
 """
 
 from __future__ import annotations
@@ -312,7 +314,7 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
     parser.add_argument("--policies", nargs="+", default=None, choices=list(policies),
                         help="which policies (default static random classification proposed); "
                              "also approach (fly at the target) and, in teleport, oracle (the "
-                             "best of 49 moves rendered from each spawn: the headroom, ~7 s "
+                             "best of 49 moves rendered from each spawn: the headroom, 7-12 s "
                              "an episode)")
     parser.add_argument("--models", default="models",
                         help="folder with ssd_vgg.pt, nav_proposed.pt and nav_classification.pt")
