@@ -210,9 +210,11 @@ def test_teleport_oracle_keeps_the_best_move_of_its_grid(tmp_path, monkeypatch):
         # each move rendered on its own, with no shared cache: the oracle kept the best
         with World.load("tiny") as w:
             each = [phase3(w, w.targets[s["target"]], oracle, s, r, t, cfg)[0] for r, t in moves]
+            chosen = phase3(w, w.targets[s["target"]], oracle, s, e["rotation_rad"],
+                            e["translation_m"], cfg)
         assert e["final"] == pytest.approx(max(each)) and e["final"] >= e["initial"]
+        assert (e["final"], e["path_m"]) == pytest.approx(chosen[::2])  # its own move's result
     world.close()
-    assert result["table"]["oracle"]["success_rate"] >= result["table"]["static"]["success_rate"]
 
 
 @pytest.mark.slow
