@@ -224,8 +224,8 @@ class World:
     """One scene in one pybullet DIRECT client. Close it (or use ``with``)."""
 
     def __init__(self, config: WorldConfig, seed: int = 0, camera: CameraConfig | None = None):
-        self.config = config
         self.seed = int(seed)
+        self.config = config = config.for_seed(self.seed)
         self.camera = camera or CameraConfig()
         self.intrinsics = intrinsics_of(self.camera)
         rng = np.random.default_rng([self.seed, 0x57071D])
@@ -523,7 +523,10 @@ def _jitter(rng: np.random.Generator, c, k: float):
 
 
 def layout(cfg: WorldConfig, rng: np.random.Generator) -> Layout:
-    """Draw a layout: targets, occluders next to some of them, then clutter."""
+    """Draw a layout: targets, occluders next to some of them, then clutter.
+    ``cfg`` is one world's config (:meth:`WorldConfig.for_seed`)."""
+    if isinstance(cfg.car_layout, list) or isinstance(cfg.ground.base, list):
+        raise ValueError("layout() takes one world's config: call cfg.for_seed(seed) first")
     out = Layout()
     out.lots = []
     placed: list[tuple[float, float, float]] = []  # n, e, radius

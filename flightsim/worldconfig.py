@@ -22,12 +22,19 @@ from .meshes import CAR_STYLES, DISTRACTOR_STYLES, TREE_STYLES
 WORLD_DIR = Path(__file__).resolve().parent.parent / "configs" / "worlds"
 
 RGB = tuple[float, float, float]
+CAR_LAYOUTS = ("rows", "scattered")
 Range = tuple[float, float]
 
 
 def _check_range(v: Range) -> Range:
     if v[0] > v[1]:
         raise ValueError(f"range [{v[0]}, {v[1]}] has min > max")
+    return v
+
+
+def _nonempty(v: list) -> list:
+    if not v:
+        raise ValueError("a list to draw from must not be empty")
     return v
 
 
@@ -59,7 +66,8 @@ class PatchConfig(StrictModel):
 
 
 class GroundConfig(StrictModel):
-    base: str = "grass"
+    base: str | list[str] = Field("grass", description="a material, or a list of them: "
+                                  "each seed takes one (WorldConfig.for_seed)")
     patches: list[PatchConfig] = []
     random_patches: int = Field(0, ge=0, le=50)
     patch_materials: list[str] = ["dirt"]
@@ -68,7 +76,9 @@ class GroundConfig(StrictModel):
 
     @field_validator("base")
     @classmethod
-    def _base(cls, v: str) -> str:
+    def _base(cls, v: str | list[str]) -> str | list[str]:
+        if isinstance(v, list):
+            return [PatchConfig._material(m) for m in _nonempty(v)]
         return PatchConfig._material(v)
 
     @field_validator("patch_materials")
@@ -195,7 +205,8 @@ class WorldConfig(StrictModel):
     extent_m: float = Field(100.0, ge=10, le=1000, description="ground covers ±extent (N, E)")
     spawn_radius_m: float = Field(45.0, gt=0, description="random objects within this radius")
     clear_radius_m: float = Field(6.0, ge=0, description="kept free round home (take-off)")
-    car_layout: Literal["rows", "scattered"] = "rows"
+    car_layout: str | list[str] = Field(
+        "rows", description="a layout, or a list of them: each seed takes one")
     ground: GroundConfig = GroundConfig()
     sun: SunConfig = SunConfig()
     population: PopulationConfig = PopulationConfig()
@@ -205,6 +216,35 @@ class WorldConfig(StrictModel):
     sky_horizon: RGB = (0.75, 0.8, 0.86)
     haze_m: float = Field(450.0, gt=10)
     objects: list[ObjectConfig] = []
+
+    @field_validator("car_layout")
+    @classmethod
+    def _layouts(cls, v: str | list[str]) -> str | list[str]:
+        for name in _nonempty(v) if isinstance(v, list) else [v]:
+            if name not in CAR_LAYOUTS:
+                raise ValueError(f"unknown car layout {name!r}; known: {', '.join(CAR_LAYOUTS)}")
+        return v
+
+    def for_seed(self, seed: int) -> WorldConfig:
+        """The config of the one world ``seed`` makes: each list-valued field
+        replaced by one of its values. The seed counts through the combinations,
+        ``ground.base`` fastest, then ``car_layout``, so any run of consecutive
+        seeds as long as their product covers every combination once (seeds 0-7
+        for four bases and two layouts). A config with no lists comes back as it
+        is, so the worlds it makes do not change."""
+        if not isinstance(self.ground.base, list) and not isinstance(self.car_layout, list):
+            return self
+        k = int(seed)
+
+        def pick(v):
+            nonlocal k
+            if not isinstance(v, list):
+                return v
+            k, i = divmod(k, len(v))
+            return v[i]
+
+        ground = self.ground.model_copy(update={"base": pick(self.ground.base)})
+        return self.model_copy(update={"ground": ground, "car_layout": pick(self.car_layout)})
 
     @model_validator(mode="after")
     def _fits(self) -> WorldConfig:

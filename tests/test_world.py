@@ -8,7 +8,8 @@ from worldkit import tiny_world_config
 
 from flightsim.camera import CameraPose, Intrinsics, project
 from flightsim.frames import ned_to_enu, quat_to_matrix
-from flightsim.world import World
+from flightsim.ground import GroundTexture
+from flightsim.world import World, layout
 from flightsim.worldconfig import load_world_config
 from vantage.configfile import ConfigError
 
@@ -247,8 +248,6 @@ def test_sunlit_face_is_brighter_and_the_shadow_falls_away_from_the_sun():
 
 
 def test_crowded_layout_warns_how_many_were_placed(caplog):
-    from flightsim.world import layout
-
     cfg = tiny_world_config([], car_layout="scattered",
                             population={"cars": 150, "persons": 0, "trees": 0, "hedges": 0,
                                         "walls": 0, "buildings": 0, "distractors": 0})
@@ -256,3 +255,40 @@ def test_crowded_layout_warns_how_many_were_placed(caplog):
     placed = sum(s.kind == "car" for s in specs)
     assert 10 < placed < 150
     assert f"placed {placed} of 150 cars" in caplog.text
+
+
+def test_list_valued_base_and_layout_take_one_value_per_seed_and_a_plain_config_is_untouched():
+    plain = tiny_world_config([CAR])
+    assert plain.for_seed(5) is plain  # no lists: the worlds it makes do not change
+    cfg = tiny_world_config([CAR], car_layout=["rows", "scattered"],
+                            ground={"base": ["grass", "dirt"], "texture_size": 512,
+                                    "parking_lot": False})
+    draws = {s: cfg.for_seed(s) for s in range(4)}  # four seeds, every combination once
+    assert sorted((d.ground.base, d.car_layout) for d in draws.values()) == sorted(
+        (b, lay) for b in ("grass", "dirt") for lay in ("rows", "scattered"))
+    assert cfg.for_seed(7) == draws[3]  # the seed decides, counting round
+    with World(cfg, seed=3) as w:
+        assert w.config == draws[3]
+        got = w.ground_texture.levels[-1].mean(axis=(0, 1))
+    # the ground is the drawn material: its mean colour is nearer that material's
+    mean = {m: GroundTexture(cfg.extent_m, 512, m, np.random.default_rng(0)).rgb.mean(axis=(0, 1))
+            for m in ("grass", "dirt")}
+    other = "grass" if draws[3].ground.base == "dirt" else "dirt"
+    assert np.linalg.norm(got - mean[draws[3].ground.base]) < np.linalg.norm(got - mean[other])
+    with pytest.raises(ValueError, match="for_seed"):
+        layout(cfg, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("text, field, reason", [
+    ("ground:\n  base: []\n", "ground.base", "must not be empty"),
+    ("ground:\n  base: [grass, lava]\n", "ground.base", "unknown material 'lava'"),
+    ("car_layout: [rows, circle]\n", "car_layout", "unknown car layout 'circle'"),
+    ("car_layout: circle\n", "car_layout", "unknown car layout 'circle'"),
+    ("car_layout: []\n", "car_layout", "must not be empty"),
+])
+def test_bad_list_valued_world_fields_name_the_field(tmp_path, text, field, reason):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_world_config(path)
+    assert field in str(err.value) and reason in str(err.value), str(err.value)

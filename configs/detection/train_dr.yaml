@@ -1,6 +1,10 @@
-# An experiment (17 Dec): configs/detection/train.yaml on the train_dr worlds
-# (appearance randomised: configs/worlds/train_dr.yaml), to measure whether it
-# narrows the gap between the val worlds and the evaluation worlds.
+# An experiment (17 Dec): the shipped detector's dataset size (5,600 train + 600
+# val images) on the train_dr worlds (appearance randomised, each seed drawing its
+# ground and car layout: configs/worlds/train_dr.yaml), over sixteen training
+# worlds of 350 images instead of eight of 700, so that more draws are seen. It
+# measures whether the gap between the val worlds and the evaluation worlds
+# narrows (vantage bench detector --data data/detection_evalworlds).
 #   vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
 world: train_dr
-train_seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+train_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+images_per_world: 350

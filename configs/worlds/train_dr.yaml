@@ -1,19 +1,21 @@
-# train.yaml with more appearance randomised (an experiment of 17 Dec, not the
-# shipped detector's worlds): thirteen car paints (none of eval.yaml's) with
-# wider jitter, eight ground patches of four materials, the sun from any side.
-# The layouts, styles and populations are train.yaml's.
+# train.yaml with more appearance randomised (an experiment, not the shipped
+# detector's worlds): each seed draws its ground's base material and whether its
+# cars stand in car-park rows or scattered; thirteen car paints (none of
+# eval.yaml's) with wider jitter, eight ground patches of four materials, the sun
+# from any side and lower. The car, tree and clothing styles and the populations
+# are train.yaml's: eval.yaml's held-out styles (van, pickup, conifers) stay out.
 name: train_dr
 extent_m: 100
 spawn_radius_m: 45
-car_layout: rows
+car_layout: [rows, scattered]
 ground:
-  base: grass
+  base: [grass, dry_grass, dirt, gravel]
   random_patches: 8
   patch_materials: [dirt, dry_grass, gravel, asphalt]
   parking_lot: true
 sun:
   azimuth_deg: [0, 360]
-  elevation_deg: [30, 65]
+  elevation_deg: [20, 65]
   shadow_strength: 0.55
 population:
   cars: 6
