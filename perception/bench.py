@@ -80,6 +80,12 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
             "ece_before": round(expected_calibration_error(s, c), 4),
             "ece_after": _held_out_ece(det, val, dets, s, c),
             "ece_after_method": "calibration refitted on the other val worlds, per world",
+            # the checkpoint's own calibration as it ships, on these scores: on
+            # another dataset (--data) this is the error a user of it meets there;
+            # on the val split it was fitted on, it is in-sample
+            "ece_checkpoint_calibration": (
+                round(expected_calibration_error(det.calibration(s), c), 4)
+                if det.calibration is not None and len(s) else None),
             "quality_source": f"measured now on {data}/val.json ({len(val)} images)",
         })
     else:

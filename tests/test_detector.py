@@ -136,6 +136,14 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     # resume: a finished state resumes to nothing new and gives the same model
     result2 = train(cfg, progress=False, command="test")
     assert result2["metrics"] == result["metrics"]
+    # bench detector --data: the shipped calibration's own error on that set; on
+    # the val split it was fitted on, that is the in-sample error training saw
+    from perception.bench import bench_detector
+
+    bench = bench_detector(str(out), data=str(data), frames=3)
+    assert bench["ece_checkpoint_calibration"] == pytest.approx(
+        det.meta["ece_after_in_sample"], abs=0.02)
+    assert bench["map50"] == pytest.approx(rows["metrics"]["overall"]["map50"], abs=0.02)
 
 
 def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
