@@ -38,15 +38,27 @@ class _ResNet18(nn.Module):
 
     ``internal_hw`` (optional): the network resizes its input to this size
     first (bilinear, antialiased) — the paper's interface at a fraction of the
-    convolutions' cost (120×210: a quarter). Saved in the checkpoint's metadata."""
+    convolutions' cost (120×210: a quarter). ``crop_hw`` (optional): the centre
+    window of this size is cut out of the input before that — the camera is
+    aimed at the target, so the window holds the target at a finer scale than
+    the whole frame resized (and a horizontal flip of the window is the window of
+    the flipped frame). Both are saved in the checkpoint's metadata."""
 
-    def __init__(self, n_out: int, internal_hw: tuple[int, int] | None = None):
+    def __init__(self, n_out: int, internal_hw: tuple[int, int] | None = None,
+                 crop_hw: tuple[int, int] | None = None):
         super().__init__()
         self.internal_hw = tuple(internal_hw) if internal_hw else None
+        self.crop_hw = tuple(crop_hw) if crop_hw else None
         self.body = resnet18(weights=None, num_classes=n_out)
 
     def prepare(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised full-size batch → the body's input size."""
+        """Normalised full-size batch → the body's input (centre window, then size)."""
+        if self.crop_hw is not None:
+            (h, w), (ch, cw) = x.shape[-2:], self.crop_hw
+            if ch > h or cw > w:
+                raise ValueError(f"crop {ch}x{cw} is larger than the {h}x{w} image")
+            top, left = (h - ch) // 2, (w - cw) // 2
+            x = x[..., top:top + ch, left:left + cw]
         if self.internal_hw is None or tuple(x.shape[-2:]) == self.internal_hw:
             return x
         return nn.functional.interpolate(x, size=self.internal_hw, mode="bilinear",
@@ -62,8 +74,9 @@ class _ResNet18(nn.Module):
 class ProposalNet(_ResNet18):
     """ResNet-18 → 2 sigmoid outputs (normalised rotation, translation)."""
 
-    def __init__(self, internal_hw: tuple[int, int] | None = None):
-        super().__init__(2, internal_hw)
+    def __init__(self, internal_hw: tuple[int, int] | None = None,
+                 crop_hw: tuple[int, int] | None = None):
+        super().__init__(2, internal_hw, crop_hw)
 
     def head(self, logits: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(logits)
@@ -72,8 +85,9 @@ class ProposalNet(_ResNet18):
 class MoveClassifier(_ResNet18):
     """ResNet-18 → logits over the nine discrete moves of :class:`DiscreteMoves`."""
 
-    def __init__(self, n_moves: int = 9, internal_hw: tuple[int, int] | None = None):
-        super().__init__(n_moves, internal_hw)
+    def __init__(self, n_moves: int = 9, internal_hw: tuple[int, int] | None = None,
+                 crop_hw: tuple[int, int] | None = None):
+        super().__init__(n_moves, internal_hw, crop_hw)
 
 
 @dataclass(frozen=True)

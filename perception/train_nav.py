@@ -64,6 +64,9 @@ class NavTrainConfig(StrictModel):
     image_hw: tuple[int, int] = (240, 420)
     #: the size the network resizes its 420×240 input to (None = full size)
     internal_hw: tuple[int, int] | None = (120, 210)
+    #: the centre window cut out of the 240×420 image before the resize (None =
+    #: the whole frame): the target at a finer scale, the surroundings cut off
+    crop_hw: tuple[int, int] | None = None
     threads: int = Field(2, ge=1)
     #: keep the rendered views in ``<manifold>/cache`` for the next run
     cache: bool = True
@@ -168,7 +171,9 @@ def _cache_images(rows, renderer, net, desc: str, progress: bool,
     path = None
     if cache_dir is not None:
         key = hashlib.sha256(json.dumps([[r[0], list(r[1]), r[2], r[3]] for r in rows] +
-                                        [list(net.internal_hw or ())]).encode()).hexdigest()
+                                        [list(net.internal_hw or ())] +
+                                        ([list(net.crop_hw)] if net.crop_hw else [])
+                                        ).encode()).hexdigest()
         path = Path(cache_dir) / f"views_{key[:16]}.pt"
         if path.exists():
             try:
@@ -228,8 +233,10 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
                                  max_translation_m=grid.max_radius_m - grid.min_radius_m)
     # the classifier's steps are fitted to the training labels (the val labels stay unseen)
     moves = DiscreteMoves.fit([r[4] for r in train_rows], [r[5] for r in train_rows])
-    net = (ProposalNet(cfg.internal_hw) if cfg.model == "proposed"
-           else MoveClassifier(internal_hw=cfg.internal_hw))
+    if cfg.crop_hw and (cfg.crop_hw[0] > cfg.image_hw[0] or cfg.crop_hw[1] > cfg.image_hw[1]):
+        raise ValueError(f"crop_hw {cfg.crop_hw} is larger than the image {cfg.image_hw}")
+    net = (ProposalNet(cfg.internal_hw, cfg.crop_hw) if cfg.model == "proposed"
+           else MoveClassifier(internal_hw=cfg.internal_hw, crop_hw=cfg.crop_hw))
     if cfg.model == "proposed":
         def loss_fn(pred, y):
             return proposal_loss(pred, y, cfg.approach_expectile)
@@ -322,7 +329,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     net.load_state_dict(best_state)
     meta = {"format": NAV_FORMAT, "model": cfg.model, "threshold": cfg.threshold,
             "grid": grid.to_dict(), "normalizer": normalizer.to_dict(),
-            "moves": moves.to_dict(), "internal_hw": cfg.internal_hw,
+            "moves": moves.to_dict(), "internal_hw": cfg.internal_hw, "crop_hw": cfg.crop_hw,
             "input_hw": list(cfg.image_hw), "log": log, "best_val_loss": best,
             "n_train": len(train_rows), "n_val": len(val_rows),
             "train_worlds": sorted({r[0] for r in train_rows}),
@@ -381,9 +388,9 @@ def load_policy(path: str | Path, device: str = "cpu"):
     if not isinstance(blob, dict) or blob.get("format") != NAV_FORMAT:
         raise DetectorError(f"{path}: not a navigation checkpoint (expected {NAV_FORMAT})")
     state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
-    hw = blob.get("internal_hw")
+    hw, crop = blob.get("internal_hw"), blob.get("crop_hw")
     if blob["model"] == "proposed":
-        net = ProposalNet(hw)
+        net = ProposalNet(hw, crop)
         net.load_state_dict(state)
         return ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
     try:
@@ -392,7 +399,7 @@ def load_policy(path: str | Path, device: str = "cpu"):
         raise DetectorError(f"{path}: its move set ({', '.join(sorted(blob['moves']))}) is "
                             "from an earlier Vantage; retrain it (vantage train nav "
                             "--model classification)") from None
-    net = MoveClassifier(internal_hw=hw)
+    net = MoveClassifier(internal_hw=hw, crop_hw=crop)
     net.load_state_dict(state)
     return ClassificationPolicy(net, moves, device)
 
@@ -410,6 +417,12 @@ def setup(parser: argparse.ArgumentParser):
                         help="subsample each target's viewpoints to this many (seeded)")
     parser.add_argument("--internal-size", default="120x210", metavar="HxW",
                         help="size the network resizes its 240x420 input to; 'full' for none")
+    parser.add_argument("--crop", default=None, metavar="HxW",
+                        help="cut this centre window out of the 240x420 image before the "
+                             "resize (the camera is aimed at the target; default: the whole "
+                             "frame)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="initial weights, sample draw and augmentation (default 0)")
     parser.add_argument("--val-seeds", type=int, nargs="+", default=[3],
                         help="manifold worlds held out for early stopping")
     parser.add_argument("--approach-expectile", type=float, default=0.5, metavar="TAU",
@@ -420,22 +433,27 @@ def setup(parser: argparse.ArgumentParser):
     def run(args) -> int:
         from vantage.configfile import validate_mapping
 
-        if args.internal_size == "full":
-            hw = None
-        else:
+        def size(flag: str, text: str, alternative: str = "") -> tuple[int, int]:
             try:
-                hw = tuple(int(v) for v in args.internal_size.lower().split("x"))
+                hw = tuple(int(v) for v in text.lower().split("x"))
             except ValueError:
                 hw = ()
             if len(hw) != 2 or min(hw) < 32:
-                raise ValueError(f"--internal-size must be HxW (each >= 32) or 'full', "
-                                 f"got {args.internal_size!r}")
+                raise ValueError(f"{flag} must be HxW (each >= 32){alternative}, got {text!r}")
+            return hw
+
+        hw = (None if args.internal_size == "full"
+              else size("--internal-size", args.internal_size, " or 'full'"))
+        crop = None if args.crop is None else size("--crop", args.crop)
+        if crop and (crop[0] > 240 or crop[1] > 420):
+            raise ValueError(f"--crop {args.crop} is larger than the 240x420 image")
         cfg = validate_mapping(NavTrainConfig, {
             "manifold": args.manifold, "model": args.model,
             "out": args.out or f"models/nav_{args.model}.pt", "threshold": args.threshold,
             "epochs": args.epochs, "patience": args.patience, "batch_size": args.batch_size,
             "max_samples_per_target": args.samples_per_target, "internal_hw": hw,
-            "val_seeds": args.val_seeds, "approach_expectile": args.approach_expectile},
+            "val_seeds": args.val_seeds, "approach_expectile": args.approach_expectile,
+            "crop_hw": crop, "seed": args.seed},
             "command line")
         meta = train_nav(cfg, progress=not args.no_progress,
                          command="vantage " + " ".join(sys.argv[1:]))

@@ -114,9 +114,12 @@ def test_train_detector_rejects_bad_widths(tmp_path):
         assert "Traceback" not in r.stderr and not (tmp_path / "m.pt").exists()
 
 
-def test_train_nav_rejects_a_bad_internal_size():
-    r = vantage("train", "nav", "--internal-size", "12xfoo")
-    assert r.returncode == 2 and "--internal-size" in r.stderr and "Traceback" not in r.stderr
+def test_train_nav_rejects_a_bad_internal_size_or_crop():
+    for flags, says in ((["--internal-size", "12xfoo"], "--internal-size must be HxW"),
+                        (["--crop", "120"], "--crop must be HxW"),
+                        (["--crop", "240x480"], "larger than the 240x420 image")):
+        r = vantage("train", "nav", *flags)
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_bench_all_runs_each_bench_in_its_own_process_and_reports_its_failure():

@@ -268,7 +268,8 @@ def test_nav_training_resumes_after_an_interruption(tmp_path, monkeypatch):
 
     nav_cfg = tn.NavTrainConfig(manifold=str(tmp_path / "m"), out=str(tmp_path / "p.pt"),
                                 val_seeds=(1,), epochs=3, batch_size=4, patience=10,
-                                max_samples_per_target=4, internal_hw=(48, 84))
+                                max_samples_per_target=4, internal_hw=(48, 84),
+                                crop_hw=(120, 210))
     real_log = tn.write_text_atomic
 
     def killed_after_first_epoch(path, text):
@@ -289,5 +290,6 @@ def test_nav_training_resumes_after_an_interruption(tmp_path, monkeypatch):
     assert [e["epoch"] for e in meta["log"]] == [1, 2, 3]  # epoch 1 not trained again
     assert len(renders) == first_renders  # views came from the cache
     assert not state.exists() and meta["internal_hw"] == (48, 84)
+    assert meta["crop_hw"] == (120, 210)
     r, t = tn.load_policy(tmp_path / "p.pt").propose(np.zeros((240, 420, 3), np.uint8))
     assert abs(r) <= math.pi and abs(t) <= 6.0

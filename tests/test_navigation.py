@@ -174,6 +174,31 @@ def test_baselines_take_the_proposed_networks_range(tmp_path):
         load_policy(tmp_path, "approach")
 
 
+def test_centre_crop_input_is_the_centre_window_resized_and_round_trips(tmp_path):
+    from perception.train_nav import NAV_FORMAT, load_policy, save_nav
+
+    net = ProposalNet(internal_hw=(48, 84), crop_hw=(120, 210))
+    x = torch.randn(2, 3, 240, 420)
+    window = x[..., 60:180, 105:315]
+    want = torch.nn.functional.interpolate(window, size=(48, 84), mode="bilinear",
+                                           antialias=True, align_corners=False)
+    assert torch.equal(net.prepare(x), want)
+    # the window of a flipped frame is the flipped window (the flip augmentation)
+    assert torch.allclose(net.prepare(torch.flip(x, dims=[-1])), torch.flip(want, dims=[-1]),
+                          atol=1e-5)
+    with pytest.raises(ValueError, match="larger than the 100x420 image"):
+        net.prepare(torch.randn(1, 3, 100, 420))
+    save_nav(tmp_path / "p.pt", net, {"format": NAV_FORMAT, "model": "proposed",
+                                      "internal_hw": (48, 84), "crop_hw": (120, 210),
+                                      "normalizer": {"max_rotation_rad": 1.5,
+                                                     "max_translation_m": 30.0}})
+    loaded = load_policy(tmp_path / "p.pt").net
+    assert loaded.crop_hw == (120, 210) and loaded.internal_hw == (48, 84)
+    net.eval()
+    with torch.no_grad():
+        assert torch.allclose(loaded(x), net(x), atol=2e-3)  # fp16 weights
+
+
 @pytest.mark.slow
 def test_proposal_net_learns_a_label_from_images():
     """MSE on sigmoid outputs goes down: the paper's training recipe, tiny data."""
