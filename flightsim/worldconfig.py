@@ -228,9 +228,9 @@ class WorldConfig(StrictModel):
     def for_seed(self, seed: int) -> WorldConfig:
         """The config of the one world ``seed`` makes: each list-valued field
         replaced by one of its values. The seed counts through the combinations,
-        ``ground.base`` fastest, then ``car_layout``, so any run of consecutive
-        seeds as long as their product covers every combination once (seeds 0-7
-        for four bases and two layouts). A config with no lists comes back as it
+        ``ground.base`` fastest, then ``car_layout``: any run of consecutive
+        seeds as long as the product of the lists' lengths covers every
+        combination once (seeds 0-7 for four bases and two layouts). A config with no lists comes back as it
         is, so the worlds it makes do not change."""
         if not isinstance(self.ground.base, list) and not isinstance(self.car_layout, list):
             return self
