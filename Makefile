@@ -27,15 +27,16 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch: the dataset of eight training worlds
-# (configs/detection/train.yaml, 5,600 train + 600 val images, ~3 min with 2 workers), then 14
-# epochs from scratch with anchors fitted to the training boxes and the top-down
-# path (38 min on 2 cores, 17 Dec; channels-last training; models/README.md).
-# `--anchors torchvision` trains with SSD's own anchors instead (the detector
-# shipped until 16 Dec, ~35 min)
+# Rebuild the shipped detector from scratch: the dataset of sixteen
+# appearance-randomised training worlds (configs/detection/train_dr.yaml: each
+# seed draws its ground and car layout, 5,600 train + 600 val images, ~3 min with
+# 2 workers), then 14 epochs from scratch with anchors fitted to the training
+# boxes and the top-down path (62 min on 2 cores, 17 Dec, a slow spell of the VM;
+# models/README.md). `--config configs/detection/train.yaml` trains on the plain
+# training worlds instead (the detector shipped until 17 Dec 12:40)
 models: $(STAMP)
-	$(BIN)/vantage data detection --config configs/detection/train.yaml --out data/detection --workers 2
-	$(BIN)/vantage train detector --data data/detection --out models/ssd_vgg.pt --epochs 14
+	$(BIN)/vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
+	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 14
 
 # Rebuild the navigation networks from the shipped detector (on 17 Dec's detector
 # they end >= 0.9 less often than the shipped pair, which came from the detector

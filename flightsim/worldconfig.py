@@ -230,8 +230,8 @@ class WorldConfig(StrictModel):
         replaced by one of its values. The seed counts through the combinations,
         ``ground.base`` fastest, then ``car_layout``: any run of consecutive
         seeds as long as the product of the lists' lengths covers every
-        combination once (seeds 0-7 for four bases and two layouts). A config with no lists comes back as it
-        is, so the worlds it makes do not change."""
+        combination once (seeds 0-7 for four bases and two layouts). A config
+        with no lists comes back as it is, so the worlds it makes do not change."""
         if not isinstance(self.ground.base, list) and not isinstance(self.car_layout, list):
             return self
         k = int(seed)

@@ -33,7 +33,8 @@ def _held_out_ece(det, val, dets, scores, correct):
 def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = None,
                    frames: int = 200) -> dict:
     """``data``: a ``vantage data detection`` folder whose val split measures
-    quality; by default ``data/detection`` where present, else the metadata."""
+    quality; by default the dataset the checkpoint was trained on (its
+    ``train_config.data``) where present, else the metadata's figures."""
     from .calibration import expected_calibration_error
     from .coco import CocoDetectionDataset
     from .evaluate_detector import evaluate, run_detector, score_correct_pairs
@@ -41,8 +42,8 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
 
     if data is not None and not (Path(data) / "val.json").exists():
         raise ValueError(f"{data}: no val.json there (a folder made by vantage data detection)")
-    data = data or "data/detection"
     det = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu")
+    data = data or str((det.meta.get("train_config") or {}).get("data") or "data/detection")
     have_data = (Path(data) / "val.json").exists()
     if have_data:
         val = CocoDetectionDataset(data, "val")

@@ -144,6 +144,8 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert bench["ece_checkpoint_calibration"] == pytest.approx(
         det.meta["ece_after_in_sample"], abs=0.02)
     assert bench["map50"] == pytest.approx(rows["metrics"]["overall"]["map50"], abs=0.02)
+    # with no --data, the dataset the checkpoint was trained on (its metadata says which)
+    assert str(data) in bench_detector(str(out), frames=3)["quality_source"]
 
 
 def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):

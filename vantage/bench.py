@@ -35,7 +35,8 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--checkpoint", default=None, help="model to measure (detector, nav)")
     parser.add_argument("--data", default=None,
                         help="detector: the dataset folder whose val split measures mAP and "
-                             "ECE (default data/detection)")
+                             "ECE (default: the one the checkpoint was trained on, as its "
+                             "metadata names it, where present)")
     parser.add_argument("--out", default=None,
                         help="also write the JSON object to this file (all: the folder)")
     return run

@@ -65,8 +65,8 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
     # eval world 200, target 7, from the north-north-west: clear of trees (see
-    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.67; 0.54 and
-    # 0.38 with the two detectors shipped before it)
+    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.70; 0.67, 0.54
+    # and 0.38 with the three detectors shipped before it)
     spawn_list = [{"world_seed": 200, "target": 7, "angle_rad": 5.82548, "radius_m": 28.6611,
                    "initial": 0.544}]
     plans = ev.flight_plans(cfg, spawn_list)
