@@ -165,6 +165,11 @@ def test_camera_below_ground_is_refused(car_world):
     ("objects:\n  - kind: car\n    pos_ne_m: [1, 2]\n    colour: [1, 0, 0]\n",
      "objects[0].colour", "Extra inputs are not permitted"),
     ("ground:\n  base: lava\n", "ground.base", "unknown material 'lava'"),
+    ("ground:\n  base: []\n", "ground.base", "must not be empty"),
+    ("ground:\n  base: [grass, lava]\n", "ground.base", "unknown material 'lava'"),
+    ("car_layout: [rows, circle]\n", "car_layout", "unknown car layout 'circle'"),
+    ("car_layout: circle\n", "car_layout", "unknown car layout 'circle'"),
+    ("car_layout: []\n", "car_layout", "must not be empty"),
     ("objects:\n  - kind: tree\n    pos_ne_m: [1, 2]\n    height_m: 2\n", "objects[0]",
      "height_m is for persons and walls"),
 ])
@@ -277,18 +282,3 @@ def test_list_valued_base_and_layout_take_one_value_per_seed_and_a_plain_config_
     assert np.linalg.norm(got - mean[draws[3].ground.base]) < np.linalg.norm(got - mean[other])
     with pytest.raises(ValueError, match="for_seed"):
         layout(cfg, np.random.default_rng(0))
-
-
-@pytest.mark.parametrize("text, field, reason", [
-    ("ground:\n  base: []\n", "ground.base", "must not be empty"),
-    ("ground:\n  base: [grass, lava]\n", "ground.base", "unknown material 'lava'"),
-    ("car_layout: [rows, circle]\n", "car_layout", "unknown car layout 'circle'"),
-    ("car_layout: circle\n", "car_layout", "unknown car layout 'circle'"),
-    ("car_layout: []\n", "car_layout", "must not be empty"),
-])
-def test_bad_list_valued_world_fields_name_the_field(tmp_path, text, field, reason):
-    path = tmp_path / "bad.yaml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        load_world_config(path)
-    assert field in str(err.value) and reason in str(err.value), str(err.value)
