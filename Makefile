@@ -31,16 +31,17 @@ bench: $(STAMP)
 # appearance-randomised training worlds (configs/detection/train_dr.yaml: each
 # seed draws its ground and car layout, 5,600 train + 600 val images, ~3 min with
 # 2 workers), then 14 epochs from scratch with anchors fitted to the training
-# boxes and the top-down path (62 min on 2 cores, 17 Dec, a slow spell of the VM;
+# boxes and the top-down path (65 min on 2 cores, 17 Dec, a slow spell of the VM;
 # models/README.md). `--config configs/detection/train.yaml` trains on the plain
 # training worlds instead (the detector shipped until 17 Dec 12:40)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
 	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 14
 
-# Rebuild the navigation networks from the shipped detector (on 17 Dec's detector
-# they end >= 0.9 less often than the shipped pair, which came from the detector
-# of commit a382493; models/README.md): the training
+# Rebuild the navigation networks from the shipped detector (for the top-down
+# detector of 17 Dec 05:40 they ended >= 0.9 less often than the shipped pair,
+# which came from the detector of commit a382493; for the randomised detector
+# shipped at 12:40 they were not made yet; models/README.md): the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~10 min on
 # 2 cores, 17 Dec), then the proposed network and the classification baseline (ResNet-18
 # at a 96x168 internal size, 120 views per target; see models/README.md). Labels
