@@ -118,11 +118,14 @@ class CocoDetectionDataset:
         except OSError as err:
             raise DatasetError(f"{path}: cannot read image ({err})") from None
 
-    def __getitem__(self, index: int):
-        image = self.load_image(index)
+    def target(self, index: int) -> dict[str, np.ndarray]:
+        """The image's boxes (float32[N, 4] xyxy) and labels (int64[N], 1-based)."""
         anns = self.annotations(index)
         boxes = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
                            a["bbox"][1] + a["bbox"][3]] for a in anns],
                          dtype=np.float32).reshape(-1, 4)
         labels = np.array([a["category_id"] for a in anns], dtype=np.int64)
-        return image, {"boxes": boxes, "labels": labels}
+        return {"boxes": boxes, "labels": labels}
+
+    def __getitem__(self, index: int):
+        return self.load_image(index), self.target(index)

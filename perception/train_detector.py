@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 import torch
 from pydantic import Field, PositiveInt
+from torch import nn
 
 from vantage.artifacts import write_bytes_atomic, write_text_atomic
 from vantage.configfile import StrictModel
@@ -36,6 +37,9 @@ from .calibration import FITTERS, expected_calibration_error, reliability_diagra
 from .coco import CocoDetectionDataset
 from .evaluate_detector import evaluate, run_detector, score_correct_pairs
 from .ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
+
+# match_anchors: the lowest IoU at which a box's k best anchors are positives
+MATCH_FLOOR_IOU = 0.2
 
 
 class TrainConfig(StrictModel):
@@ -61,27 +65,161 @@ class TrainConfig(StrictModel):
         "fit", description="fit: pixel anchors fitted to the train boxes (perception.anchors); "
                            "torchvision: its scales x aspect ratios")
     n_anchors: int = Field(26, ge=5, le=64, description="anchors per image location, all maps")
+    match_topk: int = Field(1, ge=1, le=64, description=(
+        "every box's k best anchors are positives where their IoU reaches "
+        f"{MATCH_FLOOR_IOU} (1: SSD's matching; perception.train_detector.match_anchors)"))
 
 
-def _augment(image: np.ndarray, boxes: np.ndarray, rng: random.Random, cfg: TrainConfig):
-    x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float() / 255.0
-    b = torch.from_numpy(boxes.copy())
-    if cfg.flip and rng.random() < 0.5:
-        w = x.shape[2]
-        x = x.flip(2)
-        if len(b):
-            b = torch.stack([w - b[:, 2], b[:, 1], w - b[:, 0], b[:, 3]], dim=1)
+class TrainImages:
+    """The training split as the loop takes it: each image decoded once, at the
+    model's input size (another size is resized, its boxes scaled), and kept in
+    memory as uint8 while the cache holds less than ``cache_mb`` (5,600 camera
+    frames are 1.7 GB); past that, images are decoded on every visit. Decoding a
+    PNG costs ~6 ms, about a tenth of a training step's time per image."""
+
+    def __init__(self, dataset: CocoDetectionDataset, image_hw: tuple[int, int],
+                 cache_mb: float = 4096):
+        self.dataset = dataset
+        self.hw = tuple(image_hw)
+        self.targets = [dataset.target(i) for i in range(len(dataset))]
+        h, w = self.hw
+        self._capacity = min(len(dataset), int(cache_mb * 2**20 // (h * w * 3)))
+        self._cache = np.empty((self._capacity, h, w, 3), dtype=np.uint8)
+        self._cached = np.zeros(self._capacity, dtype=bool)
+
+    def image(self, index: int) -> np.ndarray:
+        if index < self._capacity and self._cached[index]:
+            return self._cache[index]
+        im = self.dataset.load_image(index)
+        if im.shape[:2] != self.hw:
+            import cv2
+
+            im = cv2.resize(im, (self.hw[1], self.hw[0]), interpolation=cv2.INTER_AREA)
+        if index < self._capacity:
+            self._cache[index] = im
+            self._cached[index] = True
+        return im
+
+    def boxes(self, index: int) -> np.ndarray:
+        """The image's boxes at the model's input size."""
+        b = self.targets[index]["boxes"]
+        im = self.dataset.images[index]
+        sy, sx = self.hw[0] / im["height"], self.hw[1] / im["width"]
+        return b if (sx, sy) == (1.0, 1.0) else b * np.array([sx, sy, sx, sy], np.float32)
+
+
+def augment_batch(images: np.ndarray, boxes: list[np.ndarray], rng: random.Random,
+                  cfg: TrainConfig, mean: torch.Tensor, std: torch.Tensor):
+    """Flips and photometric jitter of a batch, then the model's normalisation.
+
+    ``images`` is uint8 ``[B, H, W, 3]``; the result is float ``[B, 3, H, W]`` in
+    channels-last memory (what the backbone runs in, so no copy is made) and each
+    image's boxes as a tensor, flipped with it. Per image, in this order: a flip
+    with probability 0.5, then brightness gain, contrast and saturation factors,
+    each uniform in ``1 ± photometric`` (contrast about the image's mean,
+    saturation about each pixel's grey), clamped to [0, 1]."""
+    x = torch.from_numpy(np.ascontiguousarray(images)).float()  # 0–255 until the jitter
+    n, _, w = x.shape[:3]
+    flip = torch.zeros(n, dtype=torch.bool)
+    gain, contrast, sat = torch.ones(n), torch.ones(n), torch.ones(n)
     s = cfg.photometric
+    out_boxes = []
+    for k in range(n):
+        b = torch.from_numpy(np.array(boxes[k], dtype=np.float32).reshape(-1, 4))
+        if cfg.flip and rng.random() < 0.5:
+            flip[k] = True
+            b = torch.stack([w - b[:, 2], b[:, 1], w - b[:, 0], b[:, 3]], dim=1)
+        if s > 0:
+            gain[k] = 1.0 + rng.uniform(-s, s)
+            contrast[k] = 1.0 + rng.uniform(-s, s)
+            sat[k] = 1.0 + rng.uniform(-s, s)
+        out_boxes.append(b)
+    if flip.any():
+        x[flip] = x[flip].flip(2)
     if s > 0:
-        gain = 1.0 + rng.uniform(-s, s)                 # brightness
-        contrast = 1.0 + rng.uniform(-s, s)
-        sat = 1.0 + rng.uniform(-s, s)
-        mean = x.mean()
-        x = (x - mean) * contrast + mean
-        gray = x.mean(0, keepdim=True)
-        x = (x - gray) * sat + gray
-        x = (x * gain).clamp(0.0, 1.0)
-    return x, b
+        # contrast c about the mean m, then saturation t about the grey y, then
+        # gain g: g·(t·(c·(x − m) + m − y') + y') with y' = c·(y − m) + m, which
+        # is g·(t·c·x + (c − t·c)·y + (1 − c)·m), and /255: one pass over the batch
+        gray = x @ torch.full((3, 1), 1.0 / 3.0)  # a matmul: half a mean's time here
+        m = gray.mean(dim=(1, 2, 3), keepdim=True)
+        c, t, g = (v.view(n, 1, 1, 1) for v in (contrast, sat, gain))
+        k = g / 255.0
+        x.mul_(k * t * c).add_(gray.mul_(k * (c - t * c))).add_(k * (1 - c) * m)
+        x.clamp_(0.0, 1.0)
+    else:
+        x.div_(255.0)
+    x.sub_(mean).div_(std)
+    return x.permute(0, 3, 1, 2), out_boxes
+
+
+def match_anchors(iou: torch.Tensor, topk: int = 1, threshold: float = 0.5,
+                  floor: float = MATCH_FLOOR_IOU) -> torch.Tensor:
+    """Each anchor's box index, or -1 for background, from ``iou[boxes, anchors]``.
+
+    ``topk=1`` is torchvision's ``SSDMatcher``: an anchor belongs to the box it
+    overlaps most if that IoU is at least ``threshold``, and each box also takes
+    its single best anchor. With ``topk=k`` each box's ``k`` best anchors are
+    positives too where their IoU reaches ``floor``, each going to the box it
+    overlaps most. A person 6 px wide and 15 px tall sits between the stride-8
+    grid's anchors: on the randomised training set 55 % of persons 12–20 px tall
+    had no anchor at IoU 0.5, so one anchor, the forced one, learnt them."""
+    vals, best_box = iou.max(dim=0)
+    matched = torch.where(vals >= threshold, best_box, torch.full_like(best_box, -1))
+    if topk > 1:
+        top_v, top_i = iou.topk(min(topk, iou.size(1)), dim=1)
+        extra = top_i[top_v >= floor]
+        matched[extra] = best_box[extra]
+    best_anchor = iou.max(dim=1).indices
+    matched[best_anchor] = torch.arange(iou.size(0), dtype=matched.dtype, device=iou.device)
+    return matched
+
+
+def ssd_losses(model, x: torch.Tensor, targets: list[dict],
+               match_topk: int = 1) -> dict[str, torch.Tensor]:
+    """torchvision ``SSD``'s training losses for a batch already at the input size
+    and normalised (``augment_batch``): the same anchors, box coding, smooth-L1
+    and cross-entropy, and 3:1 hard-negative mining, so with ``match_topk=1``
+    (``match_anchors``, SSD's own matching) the same numbers as
+    ``model(images, targets)``.
+    Two things are done faster: the transform's per-image normalise-and-copy
+    is skipped, and the hardest negatives are summed from one ``topk`` instead
+    of torchvision's two sorts of every anchor (together ~80 ms of a ~1 s step,
+    batch 16, 2 threads)."""
+    from torchvision.models.detection.image_list import ImageList
+    from torchvision.ops import boxes as box_ops
+
+    features = list(model.backbone(x).values())
+    head = model.head(features)
+    hw = (int(x.shape[-2]), int(x.shape[-1]))
+    anchors = model.anchor_generator(ImageList(x, [hw] * len(x)), features)
+    bbox_loss, cls_targets, num_foreground = [], [], 0
+    for t, reg, a in zip(targets, head["bbox_regression"], anchors, strict=True):
+        if t["boxes"].numel() == 0:
+            matched = torch.full((a.size(0),), -1, dtype=torch.int64, device=a.device)
+        else:
+            matched = match_anchors(box_ops.box_iou(t["boxes"], a), match_topk)
+        fg = torch.where(matched >= 0)[0]
+        gt_idx = matched[fg]
+        num_foreground += gt_idx.numel()
+        target_reg = model.box_coder.encode_single(t["boxes"][gt_idx], a[fg])
+        bbox_loss.append(nn.functional.smooth_l1_loss(reg[fg], target_reg, reduction="sum"))
+        cls_t = torch.zeros(a.size(0), dtype=torch.int64, device=a.device)
+        cls_t[fg] = t["labels"][gt_idx]
+        cls_targets.append(cls_t)
+    cls_targets = torch.stack(cls_targets)
+    logits = head["cls_logits"]
+    cls_loss = nn.functional.cross_entropy(logits.reshape(-1, logits.size(-1)),
+                                           cls_targets.view(-1),
+                                           reduction="none").view(cls_targets.shape)
+    foreground = cls_targets > 0
+    num_negative = model.neg_to_pos_ratio * foreground.sum(1, keepdim=True)
+    negative_loss = cls_loss.masked_fill(foreground, -math.inf)
+    k = min(int(num_negative.max()), negative_loss.size(1))
+    hardest = negative_loss.topk(k, dim=1).values
+    keep = (torch.arange(k, device=x.device) < num_negative) & torch.isfinite(hardest)
+    n = max(1, num_foreground)
+    return {"bbox_regression": torch.stack(bbox_loss).sum() / n,
+            "classification": (cls_loss[foreground].sum() + hardest[keep].sum()) / n}
 
 
 def _write_log(path: Path, rows: list[dict]) -> None:
@@ -92,8 +230,12 @@ def _write_log(path: Path, rows: list[dict]) -> None:
     write_text_atomic(path, buf.getvalue())
 
 
-def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> dict:
-    """Train (resuming if a state file exists), evaluate, calibrate, save."""
+def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
+          cache_mb: float = 4096) -> dict:
+    """Train (resuming if a state file exists), evaluate, calibrate, save.
+
+    ``cache_mb``: decoded training images kept in memory (``TrainImages``); it
+    changes the speed, not the result."""
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
@@ -146,6 +288,8 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
         torch.set_rng_state(state["torch_rng"])
         print(f"resuming from {state_path} after epoch {start_epoch}", file=sys.stderr)
     rng = random.Random(cfg.seed * 1000 + start_epoch)
+    images = TrainImages(train_set, model_cfg.image_hw, cache_mb)
+    mean, std = torch.tensor(model_cfg.image_mean), torch.tensor(model_cfg.image_std)
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
         order = list(range(len(train_set)))
@@ -156,13 +300,11 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None) -
                    disable=not progress, unit="step")
         for step in bar:
             idx = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
-            images, targets = [], []
-            for i in idx:
-                im, t = train_set[i]
-                x, b = _augment(im, t["boxes"], rng, cfg)
-                images.append(x)
-                targets.append({"boxes": b, "labels": torch.from_numpy(t["labels"])})
-            loss_dict = model(images, targets)
+            x, boxes = augment_batch(np.stack([images.image(i) for i in idx]),
+                                     [images.boxes(i) for i in idx], rng, cfg, mean, std)
+            targets = [{"boxes": b, "labels": torch.from_numpy(images.targets[i]["labels"])}
+                       for i, b in zip(idx, boxes, strict=True)]
+            loss_dict = ssd_losses(model, x, targets, cfg.match_topk)
             loss = loss_dict["bbox_regression"] + loss_dict["classification"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -325,6 +467,12 @@ def setup(parser: argparse.ArgumentParser):
                         help="channels of the stride-32, 64 and 128 maps (default 64)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
+    parser.add_argument("--match-topk", type=int, default=1, metavar="K",
+                        help="each box's K best anchors are positives too where their IoU "
+                             f"reaches {MATCH_FLOOR_IOU} (default 1: SSD's own matching)")
+    parser.add_argument("--cache-mb", type=float, default=4096,
+                        help="keep up to this many MB of decoded training images in memory "
+                             "(default 4096; 0 decodes every image on every visit)")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:
@@ -340,9 +488,11 @@ def setup(parser: argparse.ArgumentParser):
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration, "anchors": args.anchors,
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
-            "extra_width": args.extra_width}, "command line")
+            "extra_width": args.extra_width, "match_topk": args.match_topk}, "command line")
+        if args.cache_mb < 0:
+            raise ValueError(f"--cache-mb: {args.cache_mb} is negative")
         result = train(cfg, progress=not args.no_progress, command="vantage " +
-                       " ".join(sys.argv[1:]))
+                       " ".join(sys.argv[1:]), cache_mb=args.cache_mb)
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")
                           if k in result}, default=str))
         return 0

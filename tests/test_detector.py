@@ -148,6 +148,129 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert str(data) in bench_detector(str(out), frames=3)["quality_source"]
 
 
+def _batch(n=4, seed=0):
+    """Random uint8 frames and boxes (the last image has none)."""
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 256, size=(n, 240, 420, 3), dtype=np.uint8)
+    boxes = []
+    for k in range(n):
+        xy = rng.uniform(0, 1, size=(3 if k < n - 1 else 0, 2)) * [380, 200]
+        wh = rng.uniform(4, 100, size=xy.shape)
+        boxes.append(np.concatenate([xy, np.minimum(xy + wh, [419, 239])], 1).astype(np.float32))
+    labels = [torch.from_numpy(rng.integers(1, 3, size=len(b))) for b in boxes]
+    return images, boxes, labels
+
+
+def test_augment_batch_is_the_per_image_jitter_in_channels_last():
+    import random
+
+    from perception.train_detector import TrainConfig, augment_batch
+
+    images, boxes, _ = _batch(n=6)
+    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
+    cfg = TrainConfig(data="unused", photometric=0.3)
+    x, got = augment_batch(images, boxes, random.Random(3), cfg, mean, std)
+    assert x.shape == (6, 3, 240, 420) and x.is_contiguous(memory_format=torch.channels_last)
+    rng, flips = random.Random(3), 0
+    for k in range(6):  # the same draws, one image at a time, as the docstring says
+        ref = torch.from_numpy(images[k]).permute(2, 0, 1).float() / 255
+        b = torch.from_numpy(boxes[k])
+        if rng.random() < 0.5:
+            flips += 1
+            ref = ref.flip(2)
+            b = torch.stack([420 - b[:, 2], b[:, 1], 420 - b[:, 0], b[:, 3]], 1)
+        gain, contrast, sat = (1 + rng.uniform(-0.3, 0.3) for _ in range(3))
+        ref = (ref - ref.mean()) * contrast + ref.mean()
+        gray = ref.mean(0, keepdim=True)
+        ref = ((ref - gray) * sat + gray).mul(gain).clamp(0, 1)
+        ref = (ref - mean[:, None, None]) / std[:, None, None]
+        torch.testing.assert_close(x[k], ref, atol=1e-5, rtol=0)
+        assert torch.equal(got[k], b)
+    assert 0 < flips < 6
+    plain = TrainConfig(data="unused", photometric=0.0, flip=False)
+    x0, b0 = augment_batch(images, boxes, random.Random(0), plain, mean, std)
+    torch.testing.assert_close(x0[1], (torch.from_numpy(images[1]).permute(2, 0, 1) / 255
+                                       - mean[:, None, None]) / std[:, None, None])
+    assert torch.equal(b0[0], torch.from_numpy(boxes[0]))
+
+
+def test_match_anchors_is_ssds_matcher_and_topk_gives_small_boxes_more():
+    from torchvision.models.detection._utils import SSDMatcher
+    from torchvision.ops import box_iou
+
+    from perception.train_detector import MATCH_FLOOR_IOU, match_anchors
+
+    # a stride-8 grid of three shapes, a person between its centres, two overlapping cars
+    cy, cx = torch.meshgrid(torch.arange(4.0, 240, 8), torch.arange(4.0, 420, 8), indexing="ij")
+    c = torch.stack([cx.flatten(), cy.flatten()], 1).repeat_interleave(3, 0)
+    wh = torch.tensor([[6.0, 16], [20, 10], [40, 30]]).repeat(len(c) // 3, 1)
+    anchors = torch.cat([c - wh / 2, c + wh / 2], 1)
+    boxes = torch.tensor([[10.0, 10, 16, 25], [100, 100, 160, 140], [105, 102, 150, 139]])
+    iou = box_iou(boxes, anchors)
+    assert torch.equal(match_anchors(iou, 1), SSDMatcher(0.5)(iou))
+    got = match_anchors(iou, 4)
+    vals, best_box = iou.max(0)
+    for j in range(len(boxes)):
+        top = iou[j].topk(4)
+        for v, a in zip(top.values, top.indices, strict=True):
+            if v >= MATCH_FLOOR_IOU:
+                assert got[a] >= 0
+        best = iou[j].argmax()
+        if (iou.argmax(1) == best).sum() == 1:  # SSD's rule: a box's best anchor is its own
+            assert got[best] == j
+    extra = (got >= 0) & (match_anchors(iou, 1) < 0)
+    assert extra.any() and torch.equal(got[extra], best_box[extra])
+    assert (got >= 0).sum() > (match_anchors(iou, 1) >= 0).sum()
+
+
+@pytest.mark.parametrize("top_down", [False, True])
+def test_ssd_losses_are_torchvisions_training_losses(top_down):
+    import random
+
+    from perception.train_detector import TrainConfig, augment_batch, ssd_losses
+
+    torch.manual_seed(0)
+    cfg = replace(TINY, top_down=top_down)
+    model = build_model(cfg).train()
+    images, boxes, labels = _batch()
+    mean, std = torch.tensor(cfg.image_mean), torch.tensor(cfg.image_std)
+    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
+    targets = [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+    ours = ssd_losses(model, x, targets)
+    grads = torch.autograd.grad(sum(ours.values()), list(model.parameters()))
+    # torchvision's own path: the un-normalised images through SSD's transform
+    theirs = model([(xi * std[:, None, None] + mean[:, None, None]) for xi in x], targets)
+    their_grads = torch.autograd.grad(sum(theirs.values()), list(model.parameters()))
+    for k in ("bbox_regression", "classification"):
+        torch.testing.assert_close(ours[k], theirs[k], rtol=1e-5, atol=1e-5)
+    for g, h in zip(grads, their_grads, strict=True):
+        torch.testing.assert_close(g, h, rtol=1e-3, atol=1e-4)  # conv order: NHWC vs NCHW
+    more = ssd_losses(model, x, targets, match_topk=4)  # more positives, another loss
+    assert float(more["bbox_regression"]) != pytest.approx(float(ours["bbox_regression"]))
+
+
+def test_train_images_cache_and_resize(tmp_path):
+    from PIL import Image
+
+    from perception.train_detector import TrainImages
+
+    data = synthetic_dataset(tmp_path / "data")
+    ds = CocoDetectionDataset(data, "train")
+    for mb in (0, 100):  # no cache, and a cache holding all
+        imgs = TrainImages(ds, (240, 420), cache_mb=mb)
+        for i in (0, 1, 0):
+            assert np.array_equal(imgs.image(i), ds.load_image(i))
+            assert np.array_equal(imgs.boxes(i), ds.target(i)["boxes"])
+    # a frame of another size is resized to the model's and its boxes scaled
+    i = next(k for k in range(len(ds)) if len(ds.target(k)["boxes"]))
+    path = data / "images" / ds.images[i]["file_name"]
+    Image.open(path).resize((840, 480)).save(path)
+    ds.images[i].update(width=840, height=480)
+    imgs = TrainImages(ds, (240, 420), cache_mb=100)
+    assert imgs.image(i).shape == (240, 420, 3)
+    np.testing.assert_allclose(imgs.boxes(i), ds.target(i)["boxes"] / 2)
+
+
 def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint at all")

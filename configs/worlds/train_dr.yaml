@@ -1,8 +1,8 @@
-# train.yaml with more appearance randomised (an experiment, not the shipped
-# detector's worlds): each seed draws its ground's base material and whether its
-# cars stand in car-park rows or scattered; thirteen car paints (none of
-# eval.yaml's) with wider jitter, eight ground patches of four materials, the sun
-# from any side and lower. The car, tree and clothing styles and the populations
+# train.yaml with more appearance randomised (the shipped detector's training
+# worlds since 17 Dec, configs/detection/train_dr.yaml): each seed draws its
+# ground's base material and whether its cars stand in car-park rows or
+# scattered; thirteen car paints (none of eval.yaml's) with wider jitter, eight
+# ground patches of four materials, the sun from any side and lower. The car, tree and clothing styles and the populations
 # are train.yaml's: eval.yaml's held-out styles (van, pickup, conifers) stay out.
 name: train_dr
 extent_m: 100
