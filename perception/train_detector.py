@@ -1,14 +1,17 @@
 """``vantage train detector``: train ``ssd-vgg`` on a COCO dataset folder.
 
 torchvision's SSD losses (box matching, hard-negative mining 3:1, smooth-L1 +
-cross-entropy), photometric augmentation and horizontal flips, Adam with a
-cosine schedule. After every epoch the full training state is written
-atomically (``<out>.state.pt``: model, optimiser, epoch, RNG), so a killed run
-resumes where it stopped; at the end the model is evaluated on the val split
-(COCO mAP, binned), calibrated on it (temperature or isotonic, ECE before and
-after, reliability diagram), and saved as a small fp16 checkpoint whose
-metadata names the classes, input size, normalisation, metrics, calibration
-and the command that made it. A CSV log has one row per epoch.
+cross-entropy; ``ssd_losses``), with each box's k best anchors matched as well
+(``match_anchors``; k=1 is SSD's own rule), photometric augmentation and
+horizontal flips of the whole batch at once, Adam with a one-cycle schedule.
+Training images are decoded once and kept in memory (``TrainImages``). After
+every epoch the full training state is written atomically (``<out>.state.pt``:
+model, optimiser, epoch, RNG), so a killed run resumes where it stopped; at the
+end the model is evaluated on the val split (COCO mAP, binned), calibrated on
+it (temperature or isotonic, ECE before and after, reliability diagram), and
+saved as a small fp16 checkpoint whose metadata names the classes, input size,
+normalisation, metrics, calibration and the command that made it. A CSV log has
+one row per epoch.
 """
 
 from __future__ import annotations
@@ -65,7 +68,7 @@ class TrainConfig(StrictModel):
         "fit", description="fit: pixel anchors fitted to the train boxes (perception.anchors); "
                            "torchvision: its scales x aspect ratios")
     n_anchors: int = Field(26, ge=5, le=64, description="anchors per image location, all maps")
-    match_topk: int = Field(1, ge=1, le=64, description=(
+    match_topk: int = Field(4, ge=1, le=64, description=(
         "every box's k best anchors are positives where their IoU reaches "
         f"{MATCH_FLOOR_IOU} (1: SSD's matching; perception.train_detector.match_anchors)"))
 
@@ -75,7 +78,7 @@ class TrainImages:
     model's input size (another size is resized, its boxes scaled), and kept in
     memory as uint8 while the cache holds less than ``cache_mb`` (5,600 camera
     frames are 1.7 GB); past that, images are decoded on every visit. Decoding a
-    PNG costs ~6 ms, about a tenth of a training step's time per image."""
+    batch's 16 PNGs took ~100 ms of a ~1 s step (2 threads, 17 Dec)."""
 
     def __init__(self, dataset: CocoDetectionDataset, image_hw: tuple[int, int],
                  cache_mb: float = 4096):
@@ -467,9 +470,10 @@ def setup(parser: argparse.ArgumentParser):
                         help="channels of the stride-32, 64 and 128 maps (default 64)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
-    parser.add_argument("--match-topk", type=int, default=1, metavar="K",
+    parser.add_argument("--match-topk", type=int, default=4, metavar="K",
                         help="each box's K best anchors are positives too where their IoU "
-                             f"reaches {MATCH_FLOOR_IOU} (default 1: SSD's own matching)")
+                             f"reaches {MATCH_FLOOR_IOU} (default 4, the shipped detector's; "
+                             "1: SSD's own matching)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit)")
