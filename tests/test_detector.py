@@ -246,7 +246,7 @@ def test_ssd_losses_are_torchvisions_training_losses(top_down):
     for g, h in zip(grads, their_grads, strict=True):
         torch.testing.assert_close(g, h, rtol=1e-3, atol=1e-4)  # conv order: NHWC vs NCHW
     more = ssd_losses(model, x, targets, match_topk=4)  # more positives, another loss
-    assert float(more["bbox_regression"]) != pytest.approx(float(ours["bbox_regression"]))
+    assert more["bbox_regression"].item() != pytest.approx(ours["bbox_regression"].item())
 
 
 def test_train_images_cache_and_resize(tmp_path):
