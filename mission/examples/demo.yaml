@@ -7,7 +7,7 @@
 # such views, the one of this car where the shipped network's proposal gained
 # most in teleport (0.50 -> 0.97). From the start used until then (24 m west of
 # the car) that detector is already sure (0.995), and nothing is left to do.
-# With the detector shipped at 18:05 (4 best anchors matched) the flown demo
+# With the detector shipped at 18:32 (4 best anchors matched) the flown demo
 # starts at 0.856 here, below 0.9, and ends at 0.912 (17 Dec 18:17 UTC).
 # target_ne_m: the car is a detection whose box contains where N 2.8, E 31.6
 # projects (not a better-scoring false positive elsewhere in the frame).
