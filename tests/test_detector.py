@@ -1,5 +1,6 @@
 """Detector interface, ssd-vgg training/checkpoints/ONNX, calibration, HOG."""
 
+import io
 import json
 from dataclasses import replace
 
@@ -261,6 +262,14 @@ def test_train_images_cache_and_resize(tmp_path):
         for i in (0, 1, 0):
             assert np.array_equal(imgs.image(i), ds.load_image(i))
             assert np.array_equal(imgs.boxes(i), ds.target(i)["boxes"])
+    # what the cache holds is not read again: image 0 survives its file's removal
+    first = data / "images" / ds.images[0]["file_name"]
+    kept = first.read_bytes()
+    first.unlink()
+    assert np.array_equal(imgs.image(0), np.asarray(Image.open(io.BytesIO(kept)).convert("RGB")))
+    with pytest.raises(DatasetError):
+        TrainImages(ds, (240, 420), cache_mb=0).image(0)
+    first.write_bytes(kept)
     # a frame of another size is resized to the model's and its boxes scaled
     i = next(k for k in range(len(ds)) if len(ds.target(k)["boxes"]))
     path = data / "images" / ds.images[i]["file_name"]
