@@ -33,8 +33,9 @@ bench: $(STAMP)
 # with 2 workers), then 14 epochs from scratch with anchors fitted to the
 # training boxes, the top-down path and each box's 4 best anchors matched
 # (--match-topk 4, the default; 63.8 min on 2 cores, 17 Dec 16:52, a slow spell
-# of the VM; models/README.md). `--config configs/detection/train.yaml` trains on the plain
-# training worlds instead (the detector shipped until 17 Dec 12:40)
+# of the VM; models/README.md). `--config configs/detection/train.yaml` trains
+# on the plain training worlds instead (their detector was shipped until 17 Dec
+# 12:40)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
 	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 14

@@ -2,8 +2,9 @@
 # worlds since 17 Dec, configs/detection/train_dr.yaml): each seed draws its
 # ground's base material and whether its cars stand in car-park rows or
 # scattered; thirteen car paints (none of eval.yaml's) with wider jitter, eight
-# ground patches of four materials, the sun from any side and lower. The car, tree and clothing styles and the populations
-# are train.yaml's: eval.yaml's held-out styles (van, pickup, conifers) stay out.
+# ground patches of four materials, the sun from any side and lower. The car,
+# tree and clothing styles and the populations are train.yaml's: eval.yaml's
+# held-out styles (van, pickup, conifers) stay out.
 name: train_dr
 extent_m: 100
 spawn_radius_m: 45
