@@ -24,7 +24,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torchvision.ops import box_iou
 
 AnchorSet = tuple[tuple[tuple[float, float], ...], ...]
 
@@ -51,6 +50,21 @@ def grid_anchors(anchors: AnchorSet, grid_hw: Sequence[tuple[int, int]],
         c = centre[:, None, :]
         out.append(torch.cat([c - half, c + half], 2).reshape(-1, 4))
     return torch.cat(out) if out else torch.zeros(0, 4)
+
+
+def box_iou(boxes1: torch.Tensor, boxes2: torch.Tensor) -> torch.Tensor:
+    """``torchvision.ops.box_iou``'s numbers (the same float operations in the
+    same order: equal bit for bit, tested), ``Tensor[N, M]`` for xyxy boxes.
+    It works on coordinate columns where torchvision builds ``[N, M, 2]``
+    corner pairs: for a training image's few boxes against the detector's
+    28,130 anchors, ~1.1 ms against ~4 ms (2 threads), which was most of the
+    time a training step spent matching."""
+    x1, y1, x2, y2 = (c.contiguous() for c in boxes2.unbind(1))
+    bx1, by1, bx2, by2 = (c[:, None] for c in boxes1.unbind(1))
+    w = (torch.minimum(bx2, x2) - torch.maximum(bx1, x1)).clamp_(min=0)
+    h = (torch.minimum(by2, y2) - torch.maximum(by1, y1)).clamp_(min=0)
+    inter = w.mul_(h)
+    return inter / ((bx2 - bx1) * (by2 - by1) + (x2 - x1) * (y2 - y1) - inter)
 
 
 def positives(boxes: np.ndarray, anchors: torch.Tensor, iou: float = 0.5,
@@ -81,6 +95,9 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
         raise ValueError(f"fit_anchors: {n_anchors} anchors for {n_maps} feature maps")
     h_img, w_img = image_hw
     strides = [w_img / gw for _, gw in grid_hw]
+    # IoU is at most the smaller area over the larger, so a shape can only reach
+    # 0.5 with boxes of about its own area (a margin keeps float rounding out)
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     cands, counts = [], []
     for k, stride in enumerate(strides):
         for mult in SIZE_MULTS:
@@ -91,7 +108,11 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
                     continue
                 one = tuple(((w, h),) if j == k else () for j in range(n_maps))
                 cands.append((k, (round(w, 1), round(h, 1))))
-                counts.append(positives(boxes, grid_anchors(one, grid_hw, image_hw))[0])
+                a = min(w, w_img) * min(h, h_img)
+                near = (area >= 0.49 * a) & (area <= a / 0.49)
+                count = np.zeros(len(boxes), np.int32)
+                count[near] = positives(boxes[near], grid_anchors(one, grid_hw, image_hw))[0]
+                counts.append(count)
     counts_arr = np.array(counts)
     maps = np.array([k for k, _ in cands])
     have = np.zeros(len(boxes), np.int64)

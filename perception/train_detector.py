@@ -184,12 +184,13 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
     and cross-entropy, and 3:1 hard-negative mining, so with ``match_topk=1``
     (``match_anchors``, SSD's own matching) the same numbers as
     ``model(images, targets)``.
-    Two things are done faster: the transform's per-image normalise-and-copy
-    is skipped, and the hardest negatives are summed from one ``topk`` instead
-    of torchvision's two sorts of every anchor (together ~80 ms of a ~1 s step,
-    batch 16, 2 threads)."""
+    Three things are done faster: the transform's per-image normalise-and-copy
+    is skipped, the IoU with every anchor is ``perception.anchors.box_iou``
+    (torchvision's numbers, ~4× faster), and the hardest negatives are summed
+    from one ``topk`` instead of torchvision's two sorts of every anchor."""
     from torchvision.models.detection.image_list import ImageList
-    from torchvision.ops import boxes as box_ops
+
+    from .anchors import box_iou
 
     features = list(model.backbone(x).values())
     head = model.head(features)
@@ -200,7 +201,7 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
         if t["boxes"].numel() == 0:
             matched = torch.full((a.size(0),), -1, dtype=torch.int64, device=a.device)
         else:
-            matched = match_anchors(box_ops.box_iou(t["boxes"], a), match_topk)
+            matched = match_anchors(box_iou(t["boxes"], a), match_topk)
         fg = torch.where(matched >= 0)[0]
         gt_idx = matched[fg]
         num_foreground += gt_idx.numel()

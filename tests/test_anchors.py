@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.anchors import coverage_report, fit_anchors, grid_anchors, positives
+from perception.anchors import box_iou, coverage_report, fit_anchors, grid_anchors, positives
 from perception.ssd_vgg import (
     SSDVGGConfig,
     SSDVGGDetector,
@@ -55,6 +55,36 @@ def test_positives_counts_and_best_iou():
     assert best[0] == pytest.approx(1.0) and best[1] == 0.0
     assert coverage_report(boxes, anchors) == {"covered": 0.5, "mean_best_iou": 0.5,
                                                "mean_positives": 1.0}
+
+
+def test_box_iou_is_torchvisions_bit_for_bit():
+    from torchvision.ops import box_iou as tv_box_iou
+
+    anchors = model_anchors(TINY)
+    g = torch.Generator().manual_seed(0)
+    xy = torch.rand(40, 2, generator=g) * torch.tensor([400.0, 220])
+    wh = torch.rand(40, 2, generator=g) * torch.tensor([80.0, 60])
+    wh[:3, 0] = 0  # zero-width boxes
+    boxes = torch.cat([xy, xy + wh], 1)
+    ours = box_iou(boxes, anchors)
+    assert ours.shape == (40, len(anchors)) and bool((ours > 0).any())
+    assert torch.equal(ours, tv_box_iou(boxes, anchors))
+    assert torch.equal(box_iou(anchors[:50], boxes), tv_box_iou(anchors[:50], boxes))
+
+
+def test_only_boxes_of_about_an_anchors_area_reach_iou_half():
+    """fit_anchors counts a shape's positives only among boxes within 0.49–1/0.49
+    of its area; with the real grid no box outside that band reaches IoU 0.5."""
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, [400, 220], size=(4000, 2))
+    boxes = np.concatenate([xy, xy + rng.uniform(2, 60, size=(4000, 2))], 1)
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    grid = feature_grid_hw(TINY)
+    for w, h in ((6.0, 16.0), (20.0, 10.0), (34.0, 34.0)):
+        count, _ = positives(boxes, grid_anchors((((w, h),), (), (), (), ()), grid, HW))
+        a = w * h
+        near = (area >= 0.49 * a) & (area <= a / 0.49)
+        assert count[near].sum() > 0 and count[~near].sum() == 0
 
 
 def test_fit_anchors_covers_tall_boxes_torchvision_anchors_miss():
