@@ -40,7 +40,12 @@ def test_flown_evaluation_of_two_spawns_reports_every_episode(tmp_path):
             assert r["status"] in STATUSES, r
             if r["status"] == "ok":
                 assert 0 < r["initial"] <= r["final"] <= 1  # the best view is kept
-                assert r["energy_j"] > 0 and r["time_s"] > 0
+                assert r["time_s"] > 0 and r["energy_j"] >= 0
+                # BATTERY_STATUS comes at 0.5 Hz in 100 J steps (a flown run draws ~180 W),
+                # so a run shorter than a few seconds can read 0 J (a static run ends
+                # in under a second)
+                if r["time_s"] >= 6:
+                    assert r["energy_j"] > 0, r
                 assert r["track"] or r["path_m"] < 1.0  # a run that moved has its track
         # the static policy does not move the vehicle, so its initial view stands
         if name == "static":
