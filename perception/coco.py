@@ -119,13 +119,23 @@ class CocoDetectionDataset:
             raise DatasetError(f"{path}: cannot read image ({err})") from None
 
     def target(self, index: int) -> dict[str, np.ndarray]:
-        """The image's boxes (float32[N, 4] xyxy) and labels (int64[N], 1-based)."""
+        """The image's boxes (float32[N, 4] xyxy) and labels (int64[N], 1-based),
+        and its ``iscrowd`` boxes apart as ``ignore`` (float32[K, 4]; their labels
+        ``ignore_labels``): regions COCO
+        evaluation neither rewards nor penalises, so training should not learn
+        them as objects or as background (as torchvision's references drop them)."""
+        def xyxy(anns):
+            return np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
+                              a["bbox"][1] + a["bbox"][3]] for a in anns],
+                            dtype=np.float32).reshape(-1, 4)
+
         anns = self.annotations(index)
-        boxes = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
-                           a["bbox"][1] + a["bbox"][3]] for a in anns],
-                         dtype=np.float32).reshape(-1, 4)
-        labels = np.array([a["category_id"] for a in anns], dtype=np.int64)
-        return {"boxes": boxes, "labels": labels}
+        kept = [a for a in anns if not a.get("iscrowd")]
+        crowd = [a for a in anns if a.get("iscrowd")]
+        return {"boxes": xyxy(kept),
+                "labels": np.array([a["category_id"] for a in kept], dtype=np.int64),
+                "ignore": xyxy(crowd),
+                "ignore_labels": np.array([a["category_id"] for a in crowd], dtype=np.int64)}
 
     def __getitem__(self, index: int):
         return self.load_image(index), self.target(index)

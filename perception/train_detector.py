@@ -43,6 +43,8 @@ from .ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
 
 # match_anchors: the lowest IoU at which a box's k best anchors are positives
 MATCH_FLOOR_IOU = 0.2
+# ignored_anchors: an anchor holding this share of an ignored region is neutral
+IGNORE_COVER = 0.5
 
 
 class TrainConfig(StrictModel):
@@ -71,6 +73,10 @@ class TrainConfig(StrictModel):
     match_topk: int = Field(4, ge=1, le=64, description=(
         "every box's k best anchors are positives where their IoU reaches "
         f"{MATCH_FLOOR_IOU} (1: SSD's matching; perception.train_detector.match_anchors)"))
+    crowd: Literal["ignore", "positive"] = Field("ignore", description=(
+        "the dataset's ignored (iscrowd) boxes: ignore = their anchors are neither "
+        "positives nor background (ignored_anchors); positive = trained as objects, "
+        "as every detector shipped before 17 Dec 21:30 was"))
 
 
 class TrainImages:
@@ -103,9 +109,10 @@ class TrainImages:
             self._cached[index] = True
         return im
 
-    def boxes(self, index: int) -> np.ndarray:
-        """The image's boxes at the model's input size."""
-        b = self.targets[index]["boxes"]
+    def boxes(self, index: int, key: str = "boxes") -> np.ndarray:
+        """The image's boxes (``key="ignore"``: its ignored regions) at the
+        model's input size."""
+        b = self.targets[index][key]
         im = self.dataset.images[index]
         sy, sx = self.hw[0] / im["height"], self.hw[1] / im["width"]
         return b if (sx, sy) == (1.0, 1.0) else b * np.array([sx, sy, sx, sy], np.float32)
@@ -177,13 +184,30 @@ def match_anchors(iou: torch.Tensor, topk: int = 1, threshold: float = 0.5,
     return matched
 
 
+def ignored_anchors(ignore: torch.Tensor, anchors: torch.Tensor,
+                    cover: float = IGNORE_COVER) -> torch.Tensor:
+    """``bool[A]``: anchors that hold at least ``cover`` of an ignored region's
+    area (an ``iscrowd`` box: a target under ``min_box_px`` or mostly hidden).
+    They are left out of the classification loss unless matched to a box, so
+    a speck of a far person is learnt neither as a person nor as background."""
+    if ignore.numel() == 0:
+        return torch.zeros(anchors.size(0), dtype=torch.bool, device=anchors.device)
+    lt = torch.maximum(ignore[:, None, :2], anchors[None, :, :2])
+    rb = torch.minimum(ignore[:, None, 2:], anchors[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(2)
+    area = ((ignore[:, 2] - ignore[:, 0]) * (ignore[:, 3] - ignore[:, 1])).clamp(min=1e-6)
+    return (inter >= cover * area[:, None]).any(0)
+
+
 def ssd_losses(model, x: torch.Tensor, targets: list[dict],
                match_topk: int = 1) -> dict[str, torch.Tensor]:
     """torchvision ``SSD``'s training losses for a batch already at the input size
     and normalised (``augment_batch``): the same anchors, box coding, smooth-L1
     and cross-entropy, and 3:1 hard-negative mining, so with ``match_topk=1``
     (``match_anchors``, SSD's own matching) the same numbers as
-    ``model(images, targets)``.
+    ``model(images, targets)``. A target's optional ``ignore`` boxes
+    (``ignored_anchors``) take their anchors out of the background: those are
+    neither positives nor hard negatives.
     Three things are done faster: the transform's per-image normalise-and-copy
     is skipped, the IoU with every anchor is ``perception.anchors.box_iou``
     (torchvision's numbers, ~4× faster), and the hardest negatives are summed
@@ -196,7 +220,7 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
     head = model.head(features)
     hw = (int(x.shape[-2]), int(x.shape[-1]))
     anchors = model.anchor_generator(ImageList(x, [hw] * len(x)), features)
-    bbox_loss, cls_targets, num_foreground = [], [], 0
+    bbox_loss, cls_targets, neutral, num_foreground = [], [], [], 0
     for t, reg, a in zip(targets, head["bbox_regression"], anchors, strict=True):
         if t["boxes"].numel() == 0:
             matched = torch.full((a.size(0),), -1, dtype=torch.int64, device=a.device)
@@ -210,6 +234,9 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
         cls_t = torch.zeros(a.size(0), dtype=torch.int64, device=a.device)
         cls_t[fg] = t["labels"][gt_idx]
         cls_targets.append(cls_t)
+        ign = t.get("ignore")
+        neutral.append(ignored_anchors(ign, a) & (matched < 0) if ign is not None
+                       else torch.zeros_like(cls_t, dtype=torch.bool))
     cls_targets = torch.stack(cls_targets)
     logits = head["cls_logits"]
     cls_loss = nn.functional.cross_entropy(logits.reshape(-1, logits.size(-1)),
@@ -217,13 +244,24 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
                                            reduction="none").view(cls_targets.shape)
     foreground = cls_targets > 0
     num_negative = model.neg_to_pos_ratio * foreground.sum(1, keepdim=True)
-    negative_loss = cls_loss.masked_fill(foreground, -math.inf)
+    negative_loss = cls_loss.masked_fill(foreground | torch.stack(neutral), -math.inf)
     k = min(int(num_negative.max()), negative_loss.size(1))
     hardest = negative_loss.topk(k, dim=1).values
     keep = (torch.arange(k, device=x.device) < num_negative) & torch.isfinite(hardest)
     n = max(1, num_foreground)
     return {"bbox_regression": torch.stack(bbox_loss).sum() / n,
             "classification": (cls_loss[foreground].sum() + hardest[keep].sum()) / n}
+
+
+def crowd_target(boxes: torch.Tensor, n_kept: int, target: dict, crowd: str) -> dict:
+    """A training target from an image's augmented boxes (its kept boxes, then
+    its ignored regions): ``crowd="ignore"`` keeps the regions apart as
+    ``ignore``, ``"positive"`` trains them as boxes of their class."""
+    labels = torch.from_numpy(target["labels"])
+    if crowd == "ignore":
+        return {"boxes": boxes[:n_kept], "labels": labels, "ignore": boxes[n_kept:]}
+    crowd_labels = torch.from_numpy(target["ignore_labels"])
+    return {"boxes": boxes, "labels": torch.cat([labels, crowd_labels])}
 
 
 def _write_log(path: Path, rows: list[dict]) -> None:
@@ -304,10 +342,14 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
                    disable=not progress, unit="step")
         for step in bar:
             idx = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
-            x, boxes = augment_batch(np.stack([images.image(i) for i in idx]),
-                                     [images.boxes(i) for i in idx], rng, cfg, mean, std)
-            targets = [{"boxes": b, "labels": torch.from_numpy(images.targets[i]["labels"])}
-                       for i, b in zip(idx, boxes, strict=True)]
+            # the ignored regions ride along with the boxes through the flips
+            kept = [images.boxes(i) for i in idx]
+            both = [np.concatenate([b, images.boxes(i, "ignore")])
+                    for i, b in zip(idx, kept, strict=True)]
+            x, boxes = augment_batch(np.stack([images.image(i) for i in idx]), both, rng,
+                                     cfg, mean, std)
+            targets = [crowd_target(b, len(k), images.targets[i], cfg.crowd)
+                       for i, b, k in zip(idx, boxes, kept, strict=True)]
             loss_dict = ssd_losses(model, x, targets, cfg.match_topk)
             loss = loss_dict["bbox_regression"] + loss_dict["classification"]
             opt.zero_grad(set_to_none=True)
@@ -475,6 +517,11 @@ def setup(parser: argparse.ArgumentParser):
                         help="each box's K best anchors are positives too where their IoU "
                              f"reaches {MATCH_FLOOR_IOU} (default 4, the shipped detector's; "
                              "1: SSD's own matching)")
+    parser.add_argument("--crowd", choices=("ignore", "positive"), default="ignore",
+                        help="the dataset's ignored (iscrowd) boxes, targets under min_box_px "
+                             "or mostly hidden: ignore (default) leaves their anchors out of "
+                             "the background; positive trains them as objects (the detectors "
+                             "shipped before 17 Dec 21:30)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit)")
@@ -493,7 +540,8 @@ def setup(parser: argparse.ArgumentParser):
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration, "anchors": args.anchors,
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
-            "extra_width": args.extra_width, "match_topk": args.match_topk}, "command line")
+            "extra_width": args.extra_width, "match_topk": args.match_topk,
+            "crowd": args.crowd}, "command line")
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")
         result = train(cfg, progress=not args.no_progress, command="vantage " +

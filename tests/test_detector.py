@@ -44,6 +44,11 @@ def synthetic_dataset(root, n=12, seed=0):
                          "bbox": [x, y, w, h], "area": w * h, "iscrowd": 0,
                          "distance_m": float(rng.uniform(5, 55))})
             ann_id += 1
+        if i % 3 == 0:  # a speck of a far person: ignored, as the dataset builder marks it
+            anns.append({"id": ann_id, "image_id": i + 1, "category_id": 2,
+                         "bbox": [400, 10, 2, 4], "area": 8, "iscrowd": 1,
+                         "distance_m": 58.0})
+            ann_id += 1
         name = f"{i:04d}.png"
         Image.fromarray(im).save(root / "images" / name)
         images.append({"id": i + 1, "file_name": name, "width": 420, "height": 240})
@@ -250,6 +255,71 @@ def test_ssd_losses_are_torchvisions_training_losses(top_down):
     assert more["bbox_regression"].item() != pytest.approx(ours["bbox_regression"].item())
 
 
+def test_ignored_regions_are_neither_objects_nor_background():
+    import random
+
+    from torchvision.ops import box_iou
+
+    from perception.ssd_vgg import model_anchors
+    from perception.train_detector import (
+        TrainConfig,
+        augment_batch,
+        crowd_target,
+        ignored_anchors,
+        match_anchors,
+        ssd_losses,
+    )
+
+    anchors = model_anchors(TINY)
+    speck = torch.tensor([[300.0, 50, 302, 54]])
+    near = ignored_anchors(speck, anchors)
+    # the anchors holding half the speck or more: small ones around it, none far off
+    holds = ((torch.minimum(anchors[:, 2], speck[0, 2]) - torch.maximum(anchors[:, 0], speck[0, 0]))
+             .clamp(min=0) * (torch.minimum(anchors[:, 3], speck[0, 3])
+                              - torch.maximum(anchors[:, 1], speck[0, 1])).clamp(min=0))
+    assert torch.equal(near, holds >= 4.0) and 0 < int(near.sum()) < len(anchors) // 20
+    assert not ignored_anchors(torch.zeros(0, 4), anchors).any()
+
+    torch.manual_seed(0)
+    model = build_model(TINY).train()
+    images, _, _ = _batch(n=2)
+    boxes = [np.array([[20.0, 30, 100, 70], [40, 100, 64, 164]], np.float32)] * 2
+    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
+    cfg = TrainConfig(data="unused", flip=False)
+    x, b = augment_batch(images, boxes, random.Random(0), cfg, mean, std)
+    labels = torch.tensor([1, 2])
+    ignore = torch.tensor([[300.0, 50, 302, 54], [350, 150, 353, 160], [380, 200, 384, 210]])
+    plain = [{"boxes": bb, "labels": labels} for bb in b]
+    with_ignore = [{**t, "ignore": ignore} for t in plain]
+    neutral = ignored_anchors(ignore, anchors) & (match_anchors(box_iou(b[0], anchors), 4) < 0)
+    assert neutral.any()
+    head = model.head
+
+    class ConfidentPersonAtNeutral(torch.nn.Module):  # the net scoring the specks high
+        def forward(self, features):
+            out = head(features)
+            logits = out["cls_logits"].clone()
+            logits[:, neutral, 2] += 30.0
+            return {**out, "cls_logits": logits}
+
+    with torch.no_grad():
+        base_plain, base_ign = ssd_losses(model, x, plain, 4), ssd_losses(model, x, with_ignore, 4)
+        model.head = ConfidentPersonAtNeutral()
+        hot_plain, hot_ign = ssd_losses(model, x, plain, 4), ssd_losses(model, x, with_ignore, 4)
+        model.head = head
+    # without the regions those scores are hard negatives; with them they cost nothing
+    assert hot_plain["classification"] > base_plain["classification"] + 1.0
+    torch.testing.assert_close(hot_ign["classification"], base_ign["classification"])
+    for r in (base_ign, hot_ign, hot_plain):  # positives, and so box losses, unchanged
+        torch.testing.assert_close(r["bbox_regression"], base_plain["bbox_regression"])
+    # --crowd positive: the regions become boxes of their class
+    target = {"labels": np.array([1, 2]), "ignore_labels": np.array([2, 2, 2])}
+    both = torch.cat([b[0], ignore])
+    assert crowd_target(both, 2, target, "ignore")["ignore"].shape == (3, 4)
+    pos = crowd_target(both, 2, target, "positive")
+    assert pos["labels"].tolist() == [1, 2, 2, 2, 2] and "ignore" not in pos
+
+
 def test_train_images_cache_and_resize(tmp_path):
     from PIL import Image
 
@@ -386,6 +456,11 @@ def test_coco_validation_and_dataset(tmp_path):
     image, target = ds[0]
     assert image.shape == (240, 420, 3) and image.dtype == np.uint8
     assert target["boxes"].shape[1] == 4 and target["boxes"].dtype == np.float32
+    # iscrowd boxes are apart: not among the boxes to learn
+    anns = ds.annotations(0)
+    assert len(target["boxes"]) == sum(not a["iscrowd"] for a in anns)
+    assert target["ignore"].tolist() == [[400.0, 10.0, 402.0, 14.0]]
+    assert target["ignore_labels"].tolist() == [2]
     bad = coco_dict(("car",), [{"id": 1, "file_name": "a.png", "width": 10, "height": 10}],
                     [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [5, 5, 10, 10],
                       "area": 100, "iscrowd": 0}])
