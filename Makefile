@@ -31,9 +31,10 @@ bench: $(STAMP)
 # appearance-randomised training worlds (configs/detection/train_dr.yaml: each
 # seed draws its ground and car layout, 5,600 train + 600 val images, ~3-5 min
 # with 2 workers), then 14 epochs from scratch with anchors fitted to the
-# training boxes, the top-down path and each box's 4 best anchors matched
-# (--match-topk 4, the default; 63.8 min on 2 cores, 17 Dec 16:52, a slow spell
-# of the VM; models/README.md). `--config configs/detection/train.yaml` trains
+# training boxes, the top-down path, each box's 4 best anchors matched
+# (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
+# the defaults; 60.4 min on 2 cores, 17 Dec 19:50, a slow spell of the VM;
+# models/README.md). `--config configs/detection/train.yaml` trains
 # on the plain training worlds instead (their detector was shipped until 17 Dec
 # 12:40)
 models: $(STAMP)

@@ -69,11 +69,12 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
-    # eval world 200, target 7, from the north-north-west: clear of trees (see
-    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.70; 0.67, 0.54
-    # and 0.38 with the three detectors shipped before it)
-    spawn_list = [{"world_seed": 200, "target": 7, "angle_rad": 5.82548, "radius_m": 28.6611,
-                   "initial": 0.544}]
+    # eval world 200, target 0, from the north: clear of trees (see flight_plans),
+    # and below 0.9 for the shipped detector (teleport: 0.42). The view used until
+    # 17 Dec 21:30 (target 7, 28.7 m north-north-west) reads 0.95 with it: nothing
+    # to fly for.
+    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 0.1, "radius_m": 24.0,
+                   "initial": 0.419}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
