@@ -76,7 +76,7 @@ class TrainConfig(StrictModel):
     crowd: Literal["ignore", "positive"] = Field("ignore", description=(
         "the dataset's ignored (iscrowd) boxes: ignore = their anchors are neither "
         "positives nor background (ignored_anchors); positive = trained as objects, "
-        "as every detector shipped before 17 Dec 21:30 was"))
+        "as every detector shipped before 17 Dec 21:28 was"))
 
 
 class TrainImages:
@@ -521,7 +521,7 @@ def setup(parser: argparse.ArgumentParser):
                         help="the dataset's ignored (iscrowd) boxes, targets under min_box_px "
                              "or mostly hidden: ignore (default) leaves their anchors out of "
                              "the background; positive trains them as objects (the detectors "
-                             "shipped before 17 Dec 21:30)")
+                             "shipped before 17 Dec 21:28)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit)")

@@ -3,7 +3,7 @@
 # north-north-west side), look at it, and perceive it actively with the shipped
 # navigation network; then land there.
 # The start was chosen with the teleport evaluation's machinery for the detector
-# shipped on 17 Dec 21:30 (eval world 0, the cars within 35 m of home, 10 m
+# shipped on 17 Dec 21:28 (eval world 0, the cars within 35 m of home, 10 m
 # altitude, bearings every 10 degrees, radii 14-30 m, initial confidence
 # 0.15-0.75): one of this car's views where the shipped network's proposal
 # gains much in teleport (0.45 -> 0.98). Flown, it starts higher: 0.874 ->

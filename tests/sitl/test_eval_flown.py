@@ -71,7 +71,7 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
                             models=str(REPO / "models"))
     # eval world 200, target 0, from the north: clear of trees (see flight_plans),
     # and below 0.9 for the shipped detector (teleport: 0.42). The view used until
-    # 17 Dec 21:30 (target 7, 28.7 m north-north-west) reads 0.95 with it: nothing
+    # 17 Dec 21:28 (target 7, 28.7 m north-north-west) reads 0.95 with it: nothing
     # to fly for.
     spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 0.1, "radius_m": 24.0,
                    "initial": 0.419}]
