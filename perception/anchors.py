@@ -59,12 +59,20 @@ def box_iou(boxes1: torch.Tensor, boxes2: torch.Tensor) -> torch.Tensor:
     corner pairs: for a training image's few boxes against the detector's
     28,130 anchors, ~1.1 ms against ~4 ms (2 threads), which was most of the
     time a training step spent matching."""
+    inter = box_intersection(boxes1, boxes2)
+    x1, y1, x2, y2 = boxes2.unbind(1)
+    bx1, by1, bx2, by2 = (c[:, None] for c in boxes1.unbind(1))
+    return inter / ((bx2 - bx1) * (by2 - by1) + (x2 - x1) * (y2 - y1) - inter)
+
+
+def box_intersection(boxes1: torch.Tensor, boxes2: torch.Tensor) -> torch.Tensor:
+    """``Tensor[N, M]``: the area each of ``boxes1`` shares with each of
+    ``boxes2`` (xyxy), on coordinate columns as :func:`box_iou` needs it."""
     x1, y1, x2, y2 = (c.contiguous() for c in boxes2.unbind(1))
     bx1, by1, bx2, by2 = (c[:, None] for c in boxes1.unbind(1))
     w = (torch.minimum(bx2, x2) - torch.maximum(bx1, x1)).clamp_(min=0)
     h = (torch.minimum(by2, y2) - torch.maximum(by1, y1)).clamp_(min=0)
-    inter = w.mul_(h)
-    return inter / ((bx2 - bx1) * (by2 - by1) + (x2 - x1) * (y2 - y1) - inter)
+    return w.mul_(h)
 
 
 def positives(boxes: np.ndarray, anchors: torch.Tensor, iou: float = 0.5,

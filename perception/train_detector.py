@@ -190,13 +190,12 @@ def ignored_anchors(ignore: torch.Tensor, anchors: torch.Tensor,
     area (an ``iscrowd`` box: a target under ``min_box_px`` or mostly hidden).
     They are left out of the classification loss unless matched to a box, so
     a speck of a far person is learnt neither as a person nor as background."""
+    from .anchors import box_intersection
+
     if ignore.numel() == 0:
         return torch.zeros(anchors.size(0), dtype=torch.bool, device=anchors.device)
-    lt = torch.maximum(ignore[:, None, :2], anchors[None, :, :2])
-    rb = torch.minimum(ignore[:, None, 2:], anchors[None, :, 2:])
-    inter = (rb - lt).clamp(min=0).prod(2)
     area = ((ignore[:, 2] - ignore[:, 0]) * (ignore[:, 3] - ignore[:, 1])).clamp(min=1e-6)
-    return (inter >= cover * area[:, None]).any(0)
+    return (box_intersection(ignore, anchors) >= cover * area[:, None]).any(0)
 
 
 def ssd_losses(model, x: torch.Tensor, targets: list[dict],
