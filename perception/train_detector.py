@@ -45,6 +45,9 @@ from .ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
 MATCH_FLOOR_IOU = 0.2
 # ignored_anchors: an anchor holding this share of an ignored region is neutral
 IGNORE_COVER = 0.5
+# zoom_batch: a box cut by the crop stays a box while this share of it is inside;
+# a smaller remnant becomes an ignored region
+ZOOM_KEEP = 0.5
 
 
 class TrainConfig(StrictModel):
@@ -77,6 +80,10 @@ class TrainConfig(StrictModel):
         "the dataset's ignored (iscrowd) boxes: ignore = their anchors are neither "
         "positives nor background (ignored_anchors); positive = trained as objects, "
         "as every detector shipped before 17 Dec 21:28 was"))
+    zoom: float = Field(0.0, ge=0, le=1, description=(
+        "probability of a zoom-in crop per image (zoom_batch): more large targets"))
+    zoom_min_scale: float = Field(0.5, ge=0.1, le=1, description=(
+        "the smallest crop, as a share of the frame's width and height"))
 
 
 class TrainImages:
@@ -160,6 +167,44 @@ def augment_batch(images: np.ndarray, boxes: list[np.ndarray], rng: random.Rando
         x.div_(255.0)
     x.sub_(mean).div_(std)
     return x.permute(0, 3, 1, 2), out_boxes
+
+
+def zoom_batch(images: np.ndarray, boxes: list[np.ndarray], rng: random.Random,
+               cfg: TrainConfig) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """SSD's zoom-in ("random crop") augmentation, at the frame's aspect ratio.
+
+    With probability ``cfg.zoom`` an image becomes a crop of ``s·H × s·W`` pixels
+    (``s`` uniform in ``[cfg.zoom_min_scale, 1]``, the corner uniform over the
+    frame) resized back to ``H × W`` (bilinear), so its targets are ``1/s``
+    times larger: a person within 15 m is 28 px tall or more, and those are 6 %
+    of the training persons. ``images`` (uint8 ``[B, H, W, 3]``) is changed in
+    place and returned, with each image's boxes mapped into its crop (clipped
+    to it) and each box's share of area left inside the crop (1 where the image
+    was not zoomed, 0 for a box outside it). With ``cfg.zoom == 0`` no random
+    number is drawn."""
+    import cv2
+
+    inside = [np.ones(len(b), dtype=np.float32) for b in boxes]
+    if cfg.zoom <= 0:
+        return images, boxes, inside
+    _, h, w = images.shape[:3]
+    out_boxes = list(boxes)
+    for k in range(len(images)):
+        if rng.random() >= cfg.zoom:
+            continue
+        s = rng.uniform(cfg.zoom_min_scale, 1.0)
+        ch, cw = max(1, round(s * h)), max(1, round(s * w))
+        y0, x0 = rng.randint(0, h - ch), rng.randint(0, w - cw)
+        images[k] = cv2.resize(images[k, y0:y0 + ch, x0:x0 + cw], (w, h),
+                               interpolation=cv2.INTER_LINEAR)
+        b = np.asarray(boxes[k], dtype=np.float32).reshape(-1, 4)
+        lo = np.array([x0, y0, x0, y0], dtype=np.float32)
+        clipped = np.clip(b, lo, lo + np.array([cw, ch, cw, ch], dtype=np.float32))
+        area = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])).clip(min=1e-6)
+        kept = (clipped[:, 2] - clipped[:, 0]) * (clipped[:, 3] - clipped[:, 1])
+        inside[k] = (kept / area).clip(0, 1).astype(np.float32)
+        out_boxes[k] = (clipped - lo) * np.array([w / cw, h / ch, w / cw, h / ch], np.float32)
+    return images, out_boxes, inside
 
 
 def match_anchors(iou: torch.Tensor, topk: int = 1, threshold: float = 0.5,
@@ -252,15 +297,28 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
             "classification": (cls_loss[foreground].sum() + hardest[keep].sum()) / n}
 
 
-def crowd_target(boxes: torch.Tensor, n_kept: int, target: dict, crowd: str) -> dict:
+def crowd_target(boxes: torch.Tensor, n_kept: int, target: dict, crowd: str,
+                 inside: np.ndarray | None = None) -> dict:
     """A training target from an image's augmented boxes (its kept boxes, then
     its ignored regions): ``crowd="ignore"`` keeps the regions apart as
-    ``ignore``, ``"positive"`` trains them as boxes of their class."""
-    labels = torch.from_numpy(target["labels"])
-    if crowd == "ignore":
-        return {"boxes": boxes[:n_kept], "labels": labels, "ignore": boxes[n_kept:]}
-    crowd_labels = torch.from_numpy(target["ignore_labels"])
-    return {"boxes": boxes, "labels": torch.cat([labels, crowd_labels])}
+    ``ignore``, ``"positive"`` trains them as boxes of their class.
+
+    ``inside`` (``zoom_batch``): each row's share left in a zoom-in crop. A box
+    with less than ``ZOOM_KEEP`` of itself inside becomes an ignored region (a
+    cut-off part is neither an object nor background), and rows wholly outside
+    are dropped."""
+    labels = np.concatenate([target["labels"], target["ignore_labels"]]).astype(np.int64)
+    is_box = np.arange(len(labels)) < n_kept
+    if crowd == "positive":
+        is_box[:] = True
+    if inside is None:
+        inside = np.ones(len(labels), dtype=np.float32)
+    box_rows = torch.from_numpy(np.flatnonzero(is_box & (inside >= ZOOM_KEEP)))
+    ignore_rows = torch.from_numpy(np.flatnonzero((~is_box | (inside < ZOOM_KEEP)) & (inside > 0)))
+    out = {"boxes": boxes[box_rows], "labels": torch.from_numpy(labels)[box_rows]}
+    if crowd == "ignore" or len(ignore_rows):
+        out["ignore"] = boxes[ignore_rows]
+    return out
 
 
 def _write_log(path: Path, rows: list[dict]) -> None:
@@ -345,10 +403,11 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
             kept = [images.boxes(i) for i in idx]
             both = [np.concatenate([b, images.boxes(i, "ignore")])
                     for i, b in zip(idx, kept, strict=True)]
-            x, boxes = augment_batch(np.stack([images.image(i) for i in idx]), both, rng,
-                                     cfg, mean, std)
-            targets = [crowd_target(b, len(k), images.targets[i], cfg.crowd)
-                       for i, b, k in zip(idx, boxes, kept, strict=True)]
+            batch, both, inside = zoom_batch(np.stack([images.image(i) for i in idx]),
+                                             both, rng, cfg)
+            x, boxes = augment_batch(batch, both, rng, cfg, mean, std)
+            targets = [crowd_target(b, len(k), images.targets[i], cfg.crowd, f)
+                       for i, b, k, f in zip(idx, boxes, kept, inside, strict=True)]
             loss_dict = ssd_losses(model, x, targets, cfg.match_topk)
             loss = loss_dict["bbox_regression"] + loss_dict["classification"]
             opt.zero_grad(set_to_none=True)
@@ -521,6 +580,13 @@ def setup(parser: argparse.ArgumentParser):
                              "or mostly hidden: ignore (default) leaves their anchors out of "
                              "the background; positive trains them as objects (the detectors "
                              "shipped before 17 Dec 21:28)")
+    parser.add_argument("--zoom", type=float, default=0.0, metavar="P",
+                        help="zoom into a random crop of the frame with probability P "
+                             "(SSD's random-crop augmentation at the frame's aspect ratio; "
+                             "default 0)")
+    parser.add_argument("--zoom-min-scale", type=float, default=0.5, metavar="S",
+                        help="the smallest zoom crop, as a share of the frame's width and "
+                             "height (default 0.5: targets up to 2x larger)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit)")
@@ -540,7 +606,8 @@ def setup(parser: argparse.ArgumentParser):
             "calibration": args.calibration, "anchors": args.anchors,
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
             "extra_width": args.extra_width, "match_topk": args.match_topk,
-            "crowd": args.crowd}, "command line")
+            "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale},
+            "command line")
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")
         result = train(cfg, progress=not args.no_progress, command="vantage " +

@@ -320,6 +320,60 @@ def test_ignored_regions_are_neither_objects_nor_background():
     assert pos["labels"].tolist() == [1, 2, 2, 2, 2] and "ignore" not in pos
 
 
+def test_zoom_batch_crops_scales_and_cuts_boxes():
+    import random
+
+    import cv2
+
+    from perception.train_detector import TrainConfig, crowd_target, zoom_batch
+
+    images, _, _ = _batch(n=3)
+    boxes = [np.array([[10.0, 10, 30, 50], [200, 100, 240, 180], [400, 220, 419, 239]],
+                      np.float32)] * 3
+    state = random.Random(5).getstate()
+    rng = random.Random(5)
+    same, b0, inside0 = zoom_batch(images.copy(), boxes, rng, TrainConfig(data="unused"))
+    assert rng.getstate() == state  # zoom 0: the recipe's random stream is untouched
+    assert np.array_equal(same, images)
+    assert all(np.array_equal(a, b) for a, b in zip(b0, boxes, strict=True))
+    assert all(np.all(f == 1) for f in inside0)
+
+    cfg = TrainConfig(data="unused", zoom=1.0, zoom_min_scale=0.5)
+    out, got, inside = zoom_batch(images.copy(), boxes, random.Random(5), cfg)
+    rng = random.Random(5)
+    for k in range(3):  # the same draws, as the docstring says
+        assert rng.random() < 1.0
+        s = rng.uniform(0.5, 1.0)
+        ch, cw = round(s * 240), round(s * 420)
+        y0, x0 = rng.randint(0, 240 - ch), rng.randint(0, 420 - cw)
+        ref = cv2.resize(images[k, y0:y0 + ch, x0:x0 + cw], (420, 240),
+                         interpolation=cv2.INTER_LINEAR)
+        assert np.array_equal(out[k], ref)
+        b = boxes[k]
+        c = np.clip(b, [x0, y0, x0, y0], [x0 + cw, y0 + ch, x0 + cw, y0 + ch])
+        share = ((c[:, 2] - c[:, 0]) * (c[:, 3] - c[:, 1])
+                 / ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])))
+        np.testing.assert_allclose(inside[k], share, rtol=1e-6)
+        scale = np.tile([420 / cw, 240 / ch], 2)
+        np.testing.assert_allclose(got[k], (c - [x0, y0, x0, y0]) * scale, rtol=1e-5)
+        assert got[k].min() >= 0 and got[k][:, [0, 2]].max() <= 420
+    # a box wholly inside a known crop: 1/s larger about the crop's corner
+    crop = TrainConfig(data="unused", zoom=1.0, zoom_min_scale=1.0)
+    _, whole, _ = zoom_batch(images[:1].copy(), boxes[:1], random.Random(0), crop)
+    np.testing.assert_allclose(whole[0], boxes[0], rtol=1e-6)
+
+    # cut boxes: under half inside -> ignored region; wholly outside -> dropped
+    target = {"labels": np.array([1, 2, 1]), "ignore_labels": np.array([2])}
+    rows = torch.arange(16, dtype=torch.float32).reshape(4, 4)
+    t = crowd_target(rows, 3, target, "ignore", np.array([1.0, 0.3, 0.0, 0.6], np.float32))
+    assert t["labels"].tolist() == [1] and torch.equal(t["boxes"], rows[:1])
+    assert torch.equal(t["ignore"], rows[[1, 3]])
+    t = crowd_target(rows, 3, target, "positive", np.array([1.0, 0.3, 0.0, 0.6], np.float32))
+    assert t["labels"].tolist() == [1, 2] and torch.equal(t["ignore"], rows[[1]])
+    t = crowd_target(rows, 3, target, "ignore")  # no zoom: as before
+    assert t["labels"].tolist() == [1, 2, 1] and torch.equal(t["ignore"], rows[3:])
+
+
 def test_train_images_cache_and_resize(tmp_path):
     from PIL import Image
 
