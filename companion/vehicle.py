@@ -433,7 +433,9 @@ class Vehicle:
 
     def start_offboard(self) -> None:
         """Stream a hold-here setpoint for 1.2 s of sim time, then ask for
-        OFFBOARD (PX4 refuses it without a setpoint stream)."""
+        OFFBOARD (PX4 refuses it without a setpoint stream); refused, or
+        accepted but never shown in a heartbeat, it streams 1 s more and asks
+        again, three tries in all."""
         self.check()
         if self.tm.mode == "OFFBOARD" and self._owns_offboard and self.streamer.running:
             return
@@ -450,12 +452,16 @@ class Vehicle:
                 try:
                     self.set_mode("OFFBOARD")
                     break
-                except CommandDenied:
+                except (CommandDenied, LinkTimeout) as err:
                     # PX4 refuses until it has seen 1 s of setpoints without a gap
-                    # (lost packets, a stalled thread): stream on and ask again
+                    # (lost packets, a stalled thread); on a lossy link the change
+                    # can also be accepted and never seen: the heartbeats that
+                    # showed it lost, or a gap in the stream sent the vehicle to
+                    # Hold at once. Stream on and ask again.
                     if attempt == 2:
                         raise
-                    log.warning("OFFBOARD refused; streaming 1 s more and asking again")
+                    log.warning("OFFBOARD not engaged (%s; mode %s); streaming 1 s more and "
+                                "asking again", err, self.tm.mode)
                     self.sleep_sim(1.0)
         except CompanionError:
             self._owns_offboard = False

@@ -40,14 +40,23 @@ class FakeAutopilot:
         self.custom_mode = HOLD
         self.silent = False  # stop sending heartbeats (a lost link)
         self.lose_first_ack = False  # the first try's ACK is lost on the way back
+        # a clock: LOCAL_POSITION_NED with time_boot_ms at this many times wall time
+        self.clock_rate: float | None = None
+        # DO_SET_MODE: accepted; from this request on (1 = the first) the mode changes
+        self.mode_from_request = 1
+        self.mode_requests = 0
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
 
     def _loop(self):
         last_hb = 0.0
+        t0 = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
+            if self.clock_rate:
+                self.conn.mav.local_position_ned_send(int((now - t0) * 1000 * self.clock_rate),
+                                                      0.0, 0.0, -5.0, 0.0, 0.0, 0.0)
             if now - last_hb > 0.1 and not self.silent:
                 last_hb = now
                 self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
@@ -60,6 +69,12 @@ class FakeAutopilot:
             self.received.append(m)
             if m.get_type() == "COMMAND_LONG" and self.lose_first_ack and m.confirmation == 0:
                 continue
+            if (m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE
+                    and m.confirmation == 0
+                    and self.results.get(m.command) == mavlink.MAV_RESULT_ACCEPTED):
+                self.mode_requests += 1
+                if self.mode_requests >= self.mode_from_request:
+                    self.custom_mode = (int(m.param2) << 16) | (int(m.param3) << 24)
             if m.get_type() == "COMMAND_LONG" and m.command in self.results:
                 self.conn.mav.command_ack_send(m.command, self.results[m.command], 0, 0,
                                                m.get_srcSystem(), m.get_srcComponent())
@@ -161,6 +176,28 @@ def test_pilot_override_stops_the_streamer_and_yields(pair):
         <= n + 1  # at most one in flight when it stopped
     with pytest.raises(PilotOverride):
         veh.goto((5.0, 0.0, -5.0))
+
+
+def test_offboard_accepted_but_never_shown_is_asked_again(pair, caplog):
+    # a lossy link: the first OFFBOARD request is ACCEPTED, yet no heartbeat ever
+    # shows it (they were lost, or a gap in the stream sent the vehicle to Hold)
+    link, ap = pair({mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_ACCEPTED})
+    ap.clock_rate, ap.mode_from_request = 10.0, 2
+    veh = Vehicle(link)
+    veh.wait_until(lambda: veh.tm.pos_ned_m is not None, 5.0, "position", check=False)
+    veh.start_offboard()
+    assert veh.tm.mode == "OFFBOARD" and veh.streamer.running
+    assert ap.mode_requests == 2
+    assert "OFFBOARD not engaged" in caplog.text and "mode HOLD" in caplog.text
+    veh.streamer.stop()
+    # never shown at all: three tries, then the error, the stream stopped
+    link2, ap2 = pair({mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_ACCEPTED})
+    ap2.clock_rate, ap2.mode_from_request = 10.0, 99
+    veh2 = Vehicle(link2)
+    veh2.wait_until(lambda: veh2.tm.pos_ned_m is not None, 5.0, "position", check=False)
+    with pytest.raises(LinkTimeout, match="mode OFFBOARD"):
+        veh2.start_offboard()
+    assert ap2.mode_requests == 3 and not veh2.streamer.running
 
 
 def test_streamer_sends_at_least_20_hz_while_running(pair):
