@@ -457,8 +457,11 @@ class Vehicle:
                     # (lost packets, a stalled thread); on a lossy link the change
                     # can also be accepted and never seen: the heartbeats that
                     # showed it lost, or a gap in the stream sent the vehicle to
-                    # Hold at once. Stream on and ask again.
-                    if attempt == 2:
+                    # Hold at once. Stream on and ask again, unless the vehicle
+                    # has gone silent (then the error at once, as before).
+                    age = self.link.heartbeat_age_s()
+                    silent = isinstance(err, LinkTimeout) and (age is None or age > 3.0)
+                    if attempt == 2 or silent:
                         raise
                     log.warning("OFFBOARD not engaged (%s; mode %s); streaming 1 s more and "
                                 "asking again", err, self.tm.mode)

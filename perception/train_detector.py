@@ -176,8 +176,8 @@ def zoom_batch(images: np.ndarray, boxes: list[np.ndarray], rng: random.Random,
     With probability ``cfg.zoom`` an image becomes a crop of ``s·H × s·W`` pixels
     (``s`` uniform in ``[cfg.zoom_min_scale, 1]``, the corner uniform over the
     frame) resized back to ``H × W`` (bilinear), so its targets are ``1/s``
-    times larger: a person within 15 m is 28 px tall or more, and those are 6 %
-    of the training persons. ``images`` (uint8 ``[B, H, W, 3]``) is changed in
+    times larger (persons 28 px tall or more, most of them within 15 m, are 6 %
+    of the training persons). ``images`` (uint8 ``[B, H, W, 3]``) is changed in
     place and returned, with each image's boxes mapped into its crop (clipped
     to it) and each box's share of area left inside the crop (1 where the image
     was not zoomed, 0 for a box outside it). With ``cfg.zoom == 0`` no random

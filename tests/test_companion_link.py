@@ -198,6 +198,16 @@ def test_offboard_accepted_but_never_shown_is_asked_again(pair, caplog):
     with pytest.raises(LinkTimeout, match="mode OFFBOARD"):
         veh2.start_offboard()
     assert ap2.mode_requests == 3 and not veh2.streamer.running
+    # a vehicle gone silent (no heartbeat, no ACK) is not asked again
+    link3, ap3 = pair({})
+    ap3.clock_rate = 10.0
+    veh3 = Vehicle(link3)
+    veh3.wait_until(lambda: veh3.tm.pos_ned_m is not None, 5.0, "position", check=False)
+    ap3.silent = True
+    with pytest.raises(LinkTimeout, match="COMMAND_ACK"):
+        veh3.start_offboard()
+    assert sum(m.get_type() == "COMMAND_LONG" and m.confirmation == 0
+               for m in ap3.received) == 1
 
 
 def test_streamer_sends_at_least_20_hz_while_running(pair):

@@ -357,7 +357,7 @@ def test_zoom_batch_crops_scales_and_cuts_boxes():
         scale = np.tile([420 / cw, 240 / ch], 2)
         np.testing.assert_allclose(got[k], (c - [x0, y0, x0, y0]) * scale, rtol=1e-5)
         assert got[k].min() >= 0 and got[k][:, [0, 2]].max() <= 420
-    # a box wholly inside a known crop: 1/s larger about the crop's corner
+    # s = 1: the crop is the whole frame, the boxes stay as they were
     crop = TrainConfig(data="unused", zoom=1.0, zoom_min_scale=1.0)
     _, whole, _ = zoom_batch(images[:1].copy(), boxes[:1], random.Random(0), crop)
     np.testing.assert_allclose(whole[0], boxes[0], rtol=1e-6)
