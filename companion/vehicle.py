@@ -36,6 +36,8 @@ POS_YAW_MASK = 0b100111111000  # SET_POSITION_TARGET_LOCAL_NED: position + yaw
 # or five, so a link losing 20 % of its packets misses them all once in 600-3,000
 # changes (with 3 s: once in 25-125)
 HEARTBEAT_CONFIRM_S = 5.0
+# start_offboard: a vehicle unheard this long (wall seconds) is not asked again
+SILENT_AFTER_S = 3.0
 
 
 def mode_name(custom_mode: int) -> str:
@@ -460,7 +462,7 @@ class Vehicle:
                     # Hold at once. Stream on and ask again, unless the vehicle
                     # has gone silent (then the error at once, as before).
                     age = self.link.heartbeat_age_s()
-                    silent = isinstance(err, LinkTimeout) and (age is None or age > 3.0)
+                    silent = isinstance(err, LinkTimeout) and (age is None or age > SILENT_AFTER_S)
                     if attempt == 2 or silent:
                         raise
                     log.warning("OFFBOARD not engaged (%s; mode %s); streaming 1 s more and "

@@ -121,9 +121,9 @@ class CocoDetectionDataset:
     def target(self, index: int) -> dict[str, np.ndarray]:
         """The image's boxes (float32[N, 4] xyxy) and labels (int64[N], 1-based),
         and its ``iscrowd`` boxes apart as ``ignore`` (float32[K, 4]; their labels
-        ``ignore_labels``): regions COCO
-        evaluation neither rewards nor penalises, so training should not learn
-        them as objects or as background (as torchvision's references drop them)."""
+        ``ignore_labels``): regions COCO evaluation neither rewards nor penalises,
+        so training should not learn them as objects or as background (as
+        torchvision's references drop them)."""
         def xyxy(anns):
             return np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
                               a["bbox"][1] + a["bbox"][3]] for a in anns],
