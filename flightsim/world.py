@@ -606,8 +606,15 @@ def layout(cfg: WorldConfig, rng: np.random.Generator) -> Layout:
         spec = ObjectSpec("car", style, (float(n), float(e)), float(yaw), color=color)
         out.append(spec)
         targets.append(spec)
+    cars = list(targets)
+    beside = cfg.population.persons_beside_cars
     for _ in range(cfg.population.persons):
-        spot = random_spot(FOOTPRINT_M["person"] + 0.5)
+        # (no draw at share 0, so the worlds of configs without it are unchanged)
+        spot = None
+        if beside > 0 and cars and rng.random() < beside:
+            spot = _beside_car(cars[rng.integers(len(cars))], cars, out, cfg, rng)
+        if spot is None:
+            spot = random_spot(FOOTPRINT_M["person"] + 0.5)
         if spot is None:
             continue
         child = rng.random() < st.child_fraction
@@ -663,6 +670,51 @@ def layout(cfg: WorldConfig, rng: np.random.Generator) -> Layout:
             log.warning("world %s: placed %d of %d %ss (no free room within spawn_radius_m)",
                         cfg.name, got, n, kind)
     return out
+
+
+def _car_frame_xy(car: ObjectSpec, n: float, e: float) -> tuple[float, float]:
+    """(n, e) in ``car``'s frame: x along its heading, y to its side."""
+    dn, de = n - car.pos_ne_m[0], e - car.pos_ne_m[1]
+    c, s = math.cos(car.yaw_rad), math.sin(car.yaw_rad)
+    return dn * c + de * s, -dn * s + de * c
+
+
+def _beside_car(car: ObjectSpec, cars: list[ObjectSpec], out: list[ObjectSpec],
+                cfg: WorldConfig, rng: np.random.Generator) -> tuple[float, float] | None:
+    """A spot 0.4-1.5 m from one of ``car``'s four sides, clear of the other
+    cars' bodies by 0.6 m and of the persons already placed by 0.8 m; None after
+    20 tries (the caller then places the person anywhere). In car-park rows the
+    cars stand 1 m apart, so there the spot lands at a car's front or back, not
+    in the gap between two (where a person would be hidden from most views)."""
+    def half_lw(spec: ObjectSpec) -> tuple[float, float]:
+        d = M.CAR_STYLES[spec.style]
+        return d["L"] * 1.05 / 2, d["W"] * 1.05 / 2  # the meshes vary size by 5 %
+
+    length, width = half_lw(car)
+    c, s = math.cos(car.yaw_rad), math.sin(car.yaw_rad)
+    persons = [o.pos_ne_m for o in out if o.kind == "person"]
+    for _ in range(20):
+        side = 1 if rng.random() < 0.5 else -1
+        gap = rng.uniform(0.4, 1.5)
+        if rng.random() < 0.5:  # beside it, anywhere along its length
+            x, y = rng.uniform(-0.9, 0.9) * length, side * (width + gap)
+        else:  # before or behind it
+            x, y = side * (length + gap), rng.uniform(-0.9, 0.9) * width
+        n = car.pos_ne_m[0] + x * c - y * s
+        e = car.pos_ne_m[1] + x * s + y * c
+        if not cfg.clear_radius_m + 0.5 <= math.hypot(n, e) <= cfg.extent_m - 1.5:
+            continue
+        if any(math.hypot(n - pn, e - pe) < 0.8 for pn, pe in persons):
+            continue
+        clear = True
+        for other in cars:
+            (hl, hw), (ox, oy) = half_lw(other), _car_frame_xy(other, n, e)
+            if other is not car and abs(ox) < hl + 0.6 and abs(oy) < hw + 0.6:
+                clear = False
+                break
+        if clear:
+            return n, e
+    return None
 
 
 def _pinned_spec(o: ObjectConfig, cfg: WorldConfig, rng: np.random.Generator) -> ObjectSpec:

@@ -282,3 +282,34 @@ def test_list_valued_base_and_layout_take_one_value_per_seed_and_a_plain_config_
     assert np.linalg.norm(got - mean[draws[3].ground.base]) < np.linalg.norm(got - mean[other])
     with pytest.raises(ValueError, match="for_seed"):
         layout(cfg, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("car_layout", ["rows", "scattered"])
+def test_persons_beside_cars_stand_by_one_and_clear_of_all(car_layout):
+    from flightsim.meshes import CAR_STYLES
+    from flightsim.world import _car_frame_xy
+
+    def gaps(cfg, seed):
+        """Each person's distance to the nearest car body (nominal size)."""
+        specs = layout(cfg, np.random.default_rng(seed))
+        cars = [s for s in specs if s.kind == "car"]
+        assert len(cars) == 6
+        out = []
+        for p in (s for s in specs if s.kind == "person"):
+            out.append(min(max(abs(x) - CAR_STYLES[c.style]["L"] / 2,
+                               abs(y) - CAR_STYLES[c.style]["W"] / 2)
+                           for c in cars for x, y in [_car_frame_xy(c, *p.pos_ne_m)]))
+        return np.array(out)
+
+    pop = {"cars": 6, "persons": 12, "trees": 0, "hedges": 0, "walls": 0, "buildings": 0,
+           "distractors": 0}
+    beside = tiny_world_config([], car_layout=car_layout, extent_m=60, spawn_radius_m=35,
+                               population={**pop, "persons_beside_cars": 1.0})
+    anywhere = tiny_world_config([], car_layout=car_layout, extent_m=60, spawn_radius_m=35,
+                                 population=pop)
+    near = np.concatenate([gaps(beside, s) for s in range(3)])
+    far = np.concatenate([gaps(anywhere, s) for s in range(3)])
+    assert len(near) == len(far) == 36
+    assert near.min() > 0.3  # never inside or touching a car (the mesh varies by 5 %)
+    assert (near < 1.6).mean() > 0.8  # the few left over found no free spot and stand anywhere
+    assert (far < 1.6).mean() < 0.2
