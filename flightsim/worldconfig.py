@@ -106,8 +106,8 @@ class PopulationConfig(StrictModel):
     cars: int = Field(6, ge=0, le=200)
     persons: int = Field(8, ge=0, le=200)
     persons_beside_cars: float = Field(0.0, ge=0, le=1, description=(
-        "share of the persons placed beside a car (0.4-1.5 m from its side), "
-        "as people at a car park are; the others stand anywhere"))
+        "share of the persons placed by a car (0.4-1.5 m from its side, front or "
+        "back), as people at a car park are; the others stand anywhere"))
     trees: int = Field(12, ge=0, le=500)
     hedges: int = Field(3, ge=0, le=100)
     walls: int = Field(2, ge=0, le=100)
