@@ -4,7 +4,11 @@
 conversion, network, NMS, calibration) on real 420×240 frames from the val
 worlds, on 2 CPU threads. ``map50``/``map`` and ``ece_*`` are recomputed on the
 val split when the dataset folder is present, else read from the checkpoint's
-metadata (measured when it was trained) and marked so. ``--data`` names
+metadata (measured when it was trained) and marked so. With the dataset there
+are also the per-class and per-world mAP@0.5 within 30 m (a val split holds few
+worlds, and one world's persons can move the whole figure) and the confident
+false positives: detections of nothing at a calibrated score of 0.5 or 0.9
+(the method's threshold). ``--data`` names
 another folder, such as the evaluation worlds' (configs/detection/evalworlds.yaml).
 """
 
@@ -37,7 +41,13 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
     ``train_config.data``) where present, else the metadata's figures."""
     from .calibration import expected_calibration_error
     from .coco import CocoDetectionDataset
-    from .evaluate_detector import evaluate, run_detector, score_correct_pairs
+    from .evaluate_detector import (
+        coco_map_by_world,
+        confident_false_positives,
+        evaluate,
+        run_detector,
+        score_correct_pairs,
+    )
     from .ssd_vgg import SSDVGGDetector
 
     if data is not None and not (Path(data) / "val.json").exists():
@@ -73,9 +83,16 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         dets = run_detector(raw, val)
         m = evaluate(raw, val, detections=dets)
         s, c = score_correct_pairs(val, dets)
+        within = (lambda a: a.get("distance_m", 1e9) < 30) if "within_30m" in m else None
+        by_world = coco_map_by_world(val, dets, within)
         result.update({
             "map50": m["overall"]["map50"], "map": m["overall"]["map"],
             "map50_within_30m": m.get("within_30m", {}).get("map50"),
+            "map50_within_30m_per_class": m.get("within_30m", {}).get("map50_per_class"),
+            # keyed by world seed; over the whole val split when it has no distances
+            "map50_within_30m_by_world": {
+                str(seed): {"map50": w["map50"], **(w.get("map50_per_class") or {})}
+                for seed, w in by_world.items()},
             "map50_by_distance": {k: v["map50"] for k, v in m.items()
                                   if k.startswith("distance_")},
             "ece_before": round(expected_calibration_error(s, c), 4),
@@ -87,6 +104,11 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
             "ece_checkpoint_calibration": (
                 round(expected_calibration_error(det.calibration(s), c), 4)
                 if det.calibration is not None and len(s) else None),
+            # scored as the rest of Vantage sees them: calibrated where the checkpoint is
+            "confident_false_positives": {
+                "scores": "calibrated" if det.calibration is not None else "raw",
+                "iou_below": 0.3, "images": len(val),
+                **confident_false_positives(val, [det.calibrated(d) for d in dets])},
             "quality_source": f"measured now on {data}/val.json ({len(val)} images)",
         })
     else:

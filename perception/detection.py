@@ -66,7 +66,9 @@ class Detector:
     def detect_batch(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
         raise NotImplementedError
 
-    def _calibrated(self, dets: list[Detection]) -> list[Detection]:
+    def calibrated(self, dets: list[Detection]) -> list[Detection]:
+        """``dets`` (raw scores) with this detector's calibration applied, as
+        ``detect`` returns them; unchanged where it has none."""
         if self.calibration is None or not dets:
             return dets
         scores = self.calibration(np.array([d.score for d in dets], dtype=np.float64))

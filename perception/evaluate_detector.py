@@ -12,7 +12,7 @@ import numpy as np
 
 from .calibration import match_detections
 from .coco import CocoDetectionDataset
-from .detection import Detection, Detector
+from .detection import Detection, Detector, box_iou
 
 DISTANCE_BINS_M = ((0, 15), (15, 30), (30, 45), (45, 60))
 VISIBLE_BINS = ((0.0, 0.5), (0.5, 0.8), (0.8, 1.01))
@@ -48,7 +48,7 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
             a["iscrowd"] = 1  # ignored region
         anns.append(a)
     if not any(a["iscrowd"] == 0 for a in anns):
-        return {"map": None, "map50": None, "n_gt": 0}
+        return {"map": None, "map50": None, "map50_per_class": {}, "n_gt": 0}
     gt = COCO()
     gt.dataset = {**data, "annotations": anns}
     with contextlib.redirect_stdout(io.StringIO()):
@@ -60,8 +60,11 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
             x1, y1, x2, y2 = d.box_xyxy
             results.append({"image_id": im["id"], "category_id": cat[d.label],
                             "bbox": [x1, y1, x2 - x1, y2 - y1], "score": d.score})
-    if not results:
-        return {"map": 0.0, "map50": 0.0, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
+    if not results:  # no detections: every class with a box scores 0
+        kept = {a["category_id"] for a in anns if a["iscrowd"] == 0}
+        return {"map": 0.0, "map50": 0.0,
+                "map50_per_class": {dataset.classes[c - 1]: 0.0 for c in sorted(kept)},
+                "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
     with contextlib.redirect_stdout(io.StringIO()):
         dt = gt.loadRes(results)
         ev = COCOeval(gt, dt, "bbox")
@@ -77,6 +80,44 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
                                                   if np.any(p > -1) else None)
     return {"map": float(max(ev.stats[0], 0.0)), "map50": float(max(ev.stats[1], 0.0)),
             "map50_per_class": per_class, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
+
+
+def coco_map_by_world(dataset: CocoDetectionDataset,
+                      detections: Sequence[Sequence[Detection]], keep_ann=None) -> dict:
+    """``{world_seed: coco_map(...)}``, each over its own world's images alone:
+    another world's detections stay out (on that world's background they would
+    count as false positives against this world's boxes)."""
+    seeds = sorted({im.get("world_seed", 0) for im in dataset.images})
+    out = {}
+    for seed in seeds:
+        ids = {im["id"] for im in dataset.images if im.get("world_seed", 0) == seed}
+        dets = [d if im["id"] in ids else [] for im, d in zip(dataset.images, detections,
+                                                                strict=True)]
+        out[seed] = coco_map(dataset, dets, lambda a, ids=ids: a["image_id"] in ids and (
+            keep_ann is None or keep_ann(a)))
+    return out
+
+
+def confident_false_positives(dataset: CocoDetectionDataset,
+                              detections: Sequence[Sequence[Detection]],
+                              thresholds: Sequence[float] = (0.5, 0.9),
+                              iou_max: float = 0.3) -> dict:
+    """Per class and score threshold, the detections at that score or above that
+    overlap no annotated box of any class (IoU < ``iou_max`` with every one,
+    ignored regions included): confident detections of nothing, the kind an
+    active-perception loop would accept as a target."""
+    counts = {c: {f"{t:g}": 0 for t in thresholds} for c in dataset.classes}
+    for i, dets in enumerate(detections):
+        boxes = [(a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
+                  a["bbox"][1] + a["bbox"][3]) for a in dataset.annotations(i)]
+        for d in dets:
+            if d.score < min(thresholds) or any(box_iou(d.box_xyxy, b) >= iou_max
+                                                for b in boxes):
+                continue
+            for t in thresholds:
+                if d.score >= t:
+                    counts[d.label][f"{t:g}"] += 1
+    return counts
 
 
 def score_correct_pairs(dataset: CocoDetectionDataset,

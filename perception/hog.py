@@ -63,4 +63,4 @@ class HOGPersonDetector(Detector):
             x, y, bw, bh = boxes[i]
             box = (max(0.0, x), max(0.0, y), min(float(w), x + bw), min(float(h), y + bh))
             dets.append(Detection("person", float(scores[i]), box))
-        return self._calibrated(dets)
+        return self.calibrated(dets)

@@ -139,7 +139,7 @@ class ONNXDetector(Detector):
             box = (max(0.0, b[0]), max(0.0, b[1]), min(float(w), b[2]), min(float(h), b[3]))
             if box[2] > box[0] and box[3] > box[1]:
                 dets.append(Detection(self.classes[k], float(s), box))
-        return self._calibrated(dets)
+        return self.calibrated(dets)
 
 
 def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:

@@ -327,7 +327,7 @@ class SSDVGGDetector(Detector):
                               tuple(float(c) for c in b))  # type: ignore[arg-type]
                     for b, s, lab in zip(boxes, scores, labels, strict=True)
                     if b[2] > b[0] and b[3] > b[1]]
-            results.append(self._calibrated(dets))
+            results.append(self.calibrated(dets))
         return results
 
     def describe(self) -> str:

@@ -150,6 +150,10 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert bench["ece_checkpoint_calibration"] == pytest.approx(
         det.meta["ece_after_in_sample"], abs=0.02)
     assert bench["map50"] == pytest.approx(rows["metrics"]["overall"]["map50"], abs=0.02)
+    assert list(bench["map50_within_30m_by_world"]) == ["0"]  # the synthetic set: one world
+    assert set(bench["map50_within_30m_per_class"]) <= {"car", "person"}
+    fp = bench["confident_false_positives"]
+    assert fp["scores"] == "calibrated" and fp["images"] == 3 and set(fp["car"]) == {"0.5", "0.9"}
     # with no --data, the dataset the checkpoint was trained on (its metadata says which)
     assert str(data) in bench_detector(str(out), frames=3)["quality_source"]
 
@@ -502,6 +506,38 @@ def test_match_detections_greedy_by_score():
     dets = [Detection("car", 0.6, (0, 0, 10, 10)), Detection("car", 0.9, (1, 0, 10, 10)),
             Detection("person", 0.99, (0, 0, 10, 10))]
     assert match_detections(dets, truths) == [False, True, False]
+
+
+def test_per_world_map_and_confident_false_positives(tmp_path):
+    from perception.evaluate_detector import coco_map, coco_map_by_world, confident_false_positives
+
+    images = [{"id": i, "file_name": f"{i}.png", "width": 420, "height": 240,
+               "world_seed": 0 if i <= 2 else 7} for i in (1, 2, 3, 4)]
+    car, person, speck = (10, 10, 40, 30), (100, 100, 10, 25), (300, 20, 3, 6)
+    anns = [{"id": k, "image_id": im, "category_id": cat, "bbox": list(b), "area": b[2] * b[3],
+             "iscrowd": crowd} for k, (im, cat, b, crowd) in enumerate(
+                 [(1, 1, car, 0), (2, 2, person, 0), (3, 1, car, 0), (4, 2, speck, 1)], 1)]
+    write_coco(tmp_path / "val.json", coco_dict(("car", "person"), images, anns))
+    ds = CocoDetectionDataset(tmp_path, "val")
+
+    def xyxy(b):
+        return (b[0], b[1], b[0] + b[2], b[1] + b[3])
+
+    dets = [[Detection("car", 0.9, xyxy(car))], [Detection("person", 0.8, xyxy(person))],
+            [Detection("car", 0.9, xyxy(car))],
+            [Detection("car", 0.95, (200, 150, 260, 190)),        # nothing there
+             Detection("person", 0.6, xyxy(speck)),               # an ignored region
+             Detection("person", 0.7, (150, 100, 170, 130)),      # nothing there
+             Detection("car", 0.3, (10, 150, 50, 190))]]          # not confident
+    by_world = coco_map_by_world(ds, dets)
+    assert sorted(by_world) == [0, 7]
+    assert by_world[0]["map50"] == pytest.approx(1.0)  # world 7's false positive stays out
+    assert by_world[7]["map50_per_class"]["car"] == pytest.approx(0.5, abs=0.01)
+    # restricting the ground truth alone would have charged world 0 with it
+    only_gt = coco_map(ds, dets, lambda a: a["image_id"] in (1, 2))
+    assert only_gt["map50_per_class"]["car"] < 0.9
+    fp = confident_false_positives(ds, dets, thresholds=(0.5, 0.9))
+    assert fp == {"car": {"0.5": 1, "0.9": 1}, "person": {"0.5": 1, "0.9": 0}}
 
 
 def test_coco_validation_and_dataset(tmp_path):
