@@ -89,7 +89,7 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
             "map50": m["overall"]["map50"], "map": m["overall"]["map"],
             "map50_within_30m": m.get("within_30m", {}).get("map50"),
             "map50_within_30m_per_class": m.get("within_30m", {}).get("map50_per_class"),
-            # keyed by world seed; over the whole val split when it has no distances
+            # keyed by world seed; each world's every box where the split has no distances
             "map50_within_30m_by_world": {
                 str(seed): {"map50": w["map50"], **(w.get("map50_per_class") or {})}
                 for seed, w in by_world.items()},

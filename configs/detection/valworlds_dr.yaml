@@ -3,7 +3,8 @@
 # split holds two worlds (100-101), and one world's few persons move its
 # figure: on the sixteen training worlds the shipped detector's person AP@0.5
 # within 30 m ranges 0.66-0.85 by world. Twelve worlds measure the same look
-# with less of that luck (models/README.md, "How many val worlds").
+# with less of that luck (models/README.md, "How well it fits its own training
+# worlds, and how many val worlds").
 #   vantage data detection --config configs/detection/valworlds_dr.yaml --out data/detection_valworlds_dr
 #   vantage bench detector --data data/detection_valworlds_dr --json
 world: train_dr
