@@ -82,6 +82,12 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
             "map50_per_class": per_class, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
 
 
+def _xyxy(ann: dict) -> tuple[float, float, float, float]:
+    """A COCO annotation's ``bbox`` (x, y, w, h) as ``xyxy``."""
+    x, y, w, h = ann["bbox"]
+    return (x, y, x + w, y + h)
+
+
 def coco_map_by_world(dataset: CocoDetectionDataset,
                       detections: Sequence[Sequence[Detection]], keep_ann=None) -> dict:
     """``{world_seed: coco_map(...)}``, each over its own world's images alone:
@@ -108,8 +114,7 @@ def confident_false_positives(dataset: CocoDetectionDataset,
     active-perception loop would accept as a target."""
     counts = {c: {f"{t:g}": 0 for t in thresholds} for c in dataset.classes}
     for i, dets in enumerate(detections):
-        boxes = [(a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
-                  a["bbox"][1] + a["bbox"][3]) for a in dataset.annotations(i)]
+        boxes = [_xyxy(a) for a in dataset.annotations(i)]
         for d in dets:
             if d.score < min(thresholds) or any(box_iou(d.box_xyxy, b) >= iou_max
                                                 for b in boxes):
@@ -127,9 +132,7 @@ def score_correct_pairs(dataset: CocoDetectionDataset,
     names = dataset.classes
     scores, correct = [], []
     for i, dets in enumerate(detections):
-        truths = [(names[a["category_id"] - 1],
-                   (a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
-                    a["bbox"][1] + a["bbox"][3])) for a in dataset.annotations(i)]
+        truths = [(names[a["category_id"] - 1], _xyxy(a)) for a in dataset.annotations(i)]
         for d, ok in zip(dets, match_detections(dets, truths), strict=True):
             scores.append(d.score)
             correct.append(ok)
