@@ -30,19 +30,19 @@ bench: $(STAMP)
 # Rebuild the shipped detector from scratch: the dataset of sixteen
 # appearance-randomised training worlds (configs/detection/train_dr.yaml: each
 # seed draws its ground and car layout, 5,600 train + 600 val images, ~2-5 min
-# with 2 workers), then 14 epochs from scratch with anchors fitted to the
+# with 2 workers), then 20 epochs from scratch with anchors fitted to the
 # training boxes, the top-down path, each box's 4 best anchors matched
 # (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
 # the defaults, at wider layers than the default (--widths 16 32 48 64 96
-# --extra-width 96, shipped since 18 Dec: 0.805 within 30 m against 0.780);
-# 43 min on 2 cores, 18 Dec 06:23, a quick spell of the VM; a training step
-# takes 13 % longer than at the default widths, which took 60.4 min on 17 Dec
-# 19:50 in a slow spell; models/README.md). `--config
-# configs/detection/train.yaml` trains on the plain training worlds instead
-# (their detector was shipped until 17 Dec 12:40)
+# --extra-width 96). Shipped since 18 Dec: 0.830 within 30 m on its val worlds
+# (14 epochs of it: 0.805; the default widths: 0.780). 64 min on 2 cores (18 Dec
+# 09:18-10:22, 157-213 s an epoch), over issue 5's 60: 14 epochs took 43 min in
+# a quick spell (models/README.md). `--config configs/detection/train.yaml`
+# trains on the plain training worlds instead (their detector was shipped until
+# 17 Dec 12:40)
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
-	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 14 \
+	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 20 \
 		--widths 16 32 48 64 96 --extra-width 96
 
 # Rebuild the navigation networks from the shipped detector (for the top-down

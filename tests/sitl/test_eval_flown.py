@@ -70,11 +70,12 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
     # eval world 200, target 0, from just west of north: clear of trees (see
-    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.36; its
-    # neighbours 0.14-0.70). The view used until 18 Dec (bearing 0.1 rad, 24 m)
-    # reads 0.95 with it: nothing to fly for.
+    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.57; its
+    # neighbours 0.15-0.74; 0.36 with the detector shipped at 18 Dec 09:00). The
+    # view used until 18 Dec (bearing 0.1 rad, 24 m) reads 0.95 with either:
+    # nothing to fly for.
     spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 6.0832, "radius_m": 24.0,
-                   "initial": 0.36}]
+                   "initial": 0.57}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
