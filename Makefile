@@ -35,8 +35,8 @@ bench: $(STAMP)
 # (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
 # the defaults, at wider layers than the default (--widths 16 32 48 64 96
 # --extra-width 96). Shipped since 18 Dec: 0.830 within 30 m on its val worlds
-# (14 epochs of it: 0.805; the default widths: 0.780). 64 min on 2 cores (18 Dec
-# 09:18-10:22, 157-213 s an epoch), over issue 5's 60: 14 epochs took 43 min in
+# (14 epochs of it: 0.805; the default widths: 0.780). 64.5 min on 2 cores (18 Dec
+# 09:18-10:23, 157-213 s an epoch), over issue 5's 60: 14 epochs took 43 min in
 # a quick spell (models/README.md). `--config configs/detection/train.yaml`
 # trains on the plain training worlds instead (their detector was shipped until
 # 17 Dec 12:40)
