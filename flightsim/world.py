@@ -117,6 +117,11 @@ class TargetTruth:
     in-image silhouette that nothing hides (0 when no pixel is seen).
     ``truncated``: its 3D box reaches past the image border (or behind the camera),
     so part of it is cut off by the frame rather than hidden.
+    ``in_frame_fraction``: the share of the target's whole silhouette (in the
+    image and beyond its border, unoccluded) that falls inside the image; 1 when
+    not truncated, None when the target straddles the camera plane (no pinhole
+    image of all of it exists). ``visible_fraction × in_frame_fraction`` is the
+    share of the whole target that the image shows.
     """
 
     target_id: int
@@ -131,6 +136,7 @@ class TargetTruth:
     bbox_xyxy: tuple[int, int, int, int] | None
     full_bbox_xyxy: tuple[int, int, int, int] | None
     truncated: bool = False
+    in_frame_fraction: float | None = 1.0
 
 
 @dataclass
@@ -466,7 +472,32 @@ class World:
             full_pixels=max(full, visible),
             visible_fraction=visible / max(full, visible),
             bbox_xyxy=_bbox(vis_mask), full_bbox_xyxy=_bbox(full_mask, u0, v0),
-            truncated=truncated)
+            truncated=truncated,
+            in_frame_fraction=(self._in_frame_fraction(g, gbody, uv, pose, intr)
+                               if truncated and (z > self.camera.near_m).all() else
+                               None if truncated else 1.0))
+
+    def _in_frame_fraction(self, ghost: int, gbody: int, uv: np.ndarray, pose: CameraPose,
+                           intr: Intrinsics, max_side_px: int = 256) -> float:
+        """The share of a truncated target's whole silhouette inside the image.
+
+        The ghost (the target alone) is rendered into a window covering its
+        projected 3D box, past the image border, scaled down so that the
+        window's longer side is at most ``max_side_px``; each window pixel's
+        centre, mapped back to image pixels, says whether it is in the frame."""
+        u0, v0 = math.floor(uv[:, 0].min()) - 2, math.floor(uv[:, 1].min()) - 2
+        u1, v1 = math.ceil(uv[:, 0].max()) + 2, math.ceil(uv[:, 1].max()) + 2
+        k = min(1.0, max_side_px / max(u1 - u0, v1 - v0))
+        w, h = max(1, math.ceil((u1 - u0) * k)), max(1, math.ceil((v1 - v0) * k))
+        window = Intrinsics(w, h, intr.fx * k, intr.fy * k, (intr.cx - u0) * k,
+                            (intr.cy - v0) * k)
+        rows, cols = np.nonzero(self._raw(ghost, pose, window)[2] == gbody)
+        if len(rows) == 0:
+            return 1.0
+        u = u0 + (cols + 0.5) / k
+        v = v0 + (rows + 0.5) / k
+        inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        return float(inside.mean())
 
     # ------------------------------------------------------------ lifetime
 

@@ -78,7 +78,10 @@ def run(args: argparse.Namespace) -> int:
             for t in shot.targets:
                 print(json.dumps({"id": t.target_id, "class": t.cls, "bbox_xyxy": t.bbox_xyxy,
                                   "visible_fraction": round(t.visible_fraction, 3),
-                                  "truncated": t.truncated, "distance_m": round(t.distance_m, 1)}))
+                                  "truncated": t.truncated,
+                                  "in_frame_fraction": (None if t.in_frame_fraction is None
+                                                        else round(t.in_frame_fraction, 3)),
+                                  "distance_m": round(t.distance_m, 1)}))
     elif args.world_cmd == "info":
         with World.load(args.world, args.world_seed) as w:
             info = w.summary()

@@ -4,9 +4,14 @@ Viewpoints are sampled as the paper does — on the 76-angle × 65-radius grid
 around each target (radii up to 60 m), at several altitudes, the camera aimed
 at the target (with a random aim offset, so targets appear anywhere in the
 frame) — plus a share of random poses. Every visible target in an image is
-annotated with its visible box from the segmentation buffer, its distance and
-visible fraction; boxes too small or too hidden to be fair are marked
-``iscrowd`` (ignored by COCO evaluation). The split is by world: train seeds
+annotated with its visible box from the segmentation buffer, its distance, its
+visible fraction (the share of its in-frame silhouette that nothing hides) and
+its in-frame fraction (the share of its whole silhouette inside the frame);
+boxes too small or too little seen to be fair are marked ``iscrowd`` (ignored
+by COCO evaluation): under ``min_box_px``, or where the share of the whole
+target the image shows (visible × in-frame) is under ``min_visible_fraction``,
+so a person cut by the frame's border to one arm is ignored as one hidden
+behind a car to one arm is. The split is by world: train seeds
 and val seeds never share a layout.
 
 Resumable: each image and its annotation shard are written atomically and
@@ -52,7 +57,9 @@ class DetectionDatasetConfig(StrictModel):
     aim_jitter: float = Field(0.0625, ge=0, le=0.5,
                               description="aim offset, as a fraction of the target distance")
     min_box_px: int = Field(3, ge=1, description="smaller visible boxes are ignored")
-    min_visible_fraction: float = Field(0.2, ge=0, le=1)
+    min_visible_fraction: float = Field(0.2, ge=0, le=1, description=(
+        "a box whose target the image shows less of (occlusion and the frame's border "
+        "both count: visible_fraction x in_frame_fraction) is ignored"))
     seed: int = 0
 
 
@@ -96,12 +103,19 @@ def annotate(shot, cfg: DetectionDatasetConfig) -> list[dict]:
             continue
         x1, y1, x2, y2 = t.bbox_xyxy
         w, h = x2 - x1, y2 - y1
-        ignore = (min(w, h) < cfg.min_box_px or t.visible_fraction < cfg.min_visible_fraction)
-        anns.append({"category_id": CLASSES.index(t.cls) + 1, "bbox": [x1, y1, w, h],
-                     "area": float(w * h), "iscrowd": int(ignore),
-                     "distance_m": round(t.distance_m, 3),
-                     "visible_fraction": round(t.visible_fraction, 4),
-                     "target_id": t.target_id})
+        # in_frame_fraction is None for a target straddling the camera plane:
+        # its truncation is not measured, and occlusion alone decides
+        in_frame = 1.0 if t.in_frame_fraction is None else t.in_frame_fraction
+        seen = t.visible_fraction * in_frame
+        ignore = min(w, h) < cfg.min_box_px or seen < cfg.min_visible_fraction
+        ann = {"category_id": CLASSES.index(t.cls) + 1, "bbox": [x1, y1, w, h],
+               "area": float(w * h), "iscrowd": int(ignore),
+               "distance_m": round(t.distance_m, 3),
+               "visible_fraction": round(t.visible_fraction, 4),
+               "target_id": t.target_id}
+        if t.in_frame_fraction is not None:
+            ann["in_frame_fraction"] = round(t.in_frame_fraction, 4)
+        anns.append(ann)
     return anns
 
 

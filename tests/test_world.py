@@ -77,7 +77,7 @@ def test_ground_truth_box_matches_mask_and_3d_box(car_world):
     # nothing hides it: the ghost render of the car alone covers the same pixels
     assert truth.full_bbox_xyxy == truth.bbox_xyxy
     assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
-    assert not truth.truncated
+    assert not truth.truncated and truth.in_frame_fraction == 1.0
     # the visible box lies inside the projection of the 3D box
     uv, _ = project(target.corners_ned(), pose, shot.intrinsics)
     x1, y1, x2, y2 = truth.bbox_xyxy
@@ -100,6 +100,16 @@ def test_target_cut_by_the_image_border_is_truncated_not_occluded(car_world):
     (truth,) = car_world.render(pose).targets
     assert truth.truncated and truth.bbox_xyxy[2] == 420
     assert truth.visible_fraction == pytest.approx(1.0, abs=0.002)
+    # the share of the whole car inside the frame, against the same pinhole with
+    # a sensor wide enough to hold all of it
+    intr, pad = car_world.intrinsics, 600
+    wide = Intrinsics(intr.width + 2 * pad, intr.height + 2 * pad, intr.fx, intr.fy,
+                      intr.cx + pad, intr.cy + pad)
+    whole = car_world.target_mask(target.target_id, pose, wide)
+    assert not (whole[0].any() or whole[-1].any() or whole[:, 0].any() or whole[:, -1].any())
+    inside = whole[pad:pad + intr.height, pad:pad + intr.width].sum() / whole.sum()
+    assert 0.2 < inside < 0.9
+    assert truth.in_frame_fraction == pytest.approx(inside, abs=0.02)
 
 
 def test_visible_fraction_behind_a_wall():

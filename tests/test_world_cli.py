@@ -67,5 +67,6 @@ def test_world_render_writes_png_and_truth(tmp_path, capsys):
     with Image.open(out) as img:
         assert lines[0] == str(out) and img.size == (420, 254)
     truths = [json.loads(x) for x in lines[1:]]
-    assert any(t["id"] == 0 and t["bbox_xyxy"] for t in truths)
+    assert any(t["id"] == 0 and t["bbox_xyxy"] and t["in_frame_fraction"] == 1.0
+               for t in truths)
     assert main(["world", "render", "--world", a, "--eye", "0", "0", "-5", "--target", "99"]) == 2
