@@ -27,22 +27,22 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch: the dataset of sixteen
-# appearance-randomised training worlds (configs/detection/train_dr.yaml: each
-# seed draws its ground and car layout, 5,600 train + 600 val images, ~2-5 min
-# with 2 workers), then 20 epochs from scratch with anchors fitted to the
+# Rebuild the shipped detector from scratch: the dataset of thirty-two
+# appearance-randomised training worlds (configs/detection/train_dr32.yaml: each
+# seed draws its ground and car layout, 11,200 train + 600 val images, ~4-10 min
+# with 2 workers), then 10 epochs from scratch with anchors fitted to the
 # training boxes, the top-down path, each box's 4 best anchors matched
 # (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
 # the defaults, at wider layers than the default (--widths 16 32 48 64 96
-# --extra-width 96). Shipped since 18 Dec: 0.830 within 30 m on its val worlds
-# (14 epochs of it: 0.805; the default widths: 0.780). 64.5 min on 2 cores (18 Dec
-# 09:18-10:23, 157-213 s an epoch), over issue 5's 60: 14 epochs took 43 min in
-# a quick spell (models/README.md). `--config configs/detection/train.yaml`
-# trains on the plain training worlds instead (their detector was shipped until
-# 17 Dec 12:40)
+# --extra-width 96). Shipped since 18 Dec 15:40: 0.864 within 30 m on its val
+# worlds (the sixteen worlds' detector, 20 epochs over the same number of
+# steps: 0.851). 49.2 min on 2 cores (18 Dec 14:36-15:26, 270-311 s an epoch)
+# (models/README.md, "Thirty-two worlds, ten epochs").
+# `--config configs/detection/train_dr.yaml --epochs 20` trains the detector
+# shipped before it, on sixteen worlds
 models: $(STAMP)
-	$(BIN)/vantage data detection --config configs/detection/train_dr.yaml --out data/detection_dr --workers 2
-	$(BIN)/vantage train detector --data data/detection_dr --out models/ssd_vgg.pt --epochs 20 \
+	$(BIN)/vantage data detection --config configs/detection/train_dr32.yaml --out data/detection_dr32 --workers 2
+	$(BIN)/vantage train detector --data data/detection_dr32 --out models/ssd_vgg.pt --epochs 10 \
 		--widths 16 32 48 64 96 --extra-width 96
 
 # Rebuild the navigation networks from the shipped detector (for the top-down

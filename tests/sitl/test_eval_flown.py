@@ -69,13 +69,13 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
-    # eval world 200, target 0, from just west of north: clear of trees (see
-    # flight_plans), and below 0.9 for the shipped detector (teleport: 0.57; its
-    # neighbours 0.15-0.74; 0.36 with the detector shipped at 18 Dec 09:00). The
-    # view used until 18 Dec (bearing 0.1 rad, 24 m) reads 0.95 with either:
-    # nothing to fly for.
-    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 6.0832, "radius_m": 24.0,
-                   "initial": 0.57}]
+    # eval world 200, target 0, from just east of north, 28 m: clear of trees
+    # (see flight_plans), and below 0.9 for the shipped detector (teleport:
+    # 0.55; its neighbours 0.05 rad and 1 m away 0.55-0.62). The view used
+    # until 18 Dec 15:40 (6.0832 rad, 24 m; 0.57 with the detector shipped
+    # before) reads 0.90 with it: nothing to fly for.
+    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 0.05, "radius_m": 28.0,
+                   "initial": 0.55}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
