@@ -29,8 +29,8 @@ bench: $(STAMP)
 
 # Rebuild the shipped detector from scratch: the dataset of thirty-two
 # appearance-randomised training worlds (configs/detection/train_dr32.yaml: each
-# seed draws its ground and car layout, 11,200 train + 600 val images, ~4-10 min
-# with 2 workers), then 10 epochs from scratch with anchors fitted to the
+# seed draws its ground and car layout, 11,200 train + 600 val images, ~4 min
+# with 2 workers on 18 Dec), then 10 epochs from scratch with anchors fitted to the
 # training boxes, the top-down path, each box's 4 best anchors matched
 # (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
 # the defaults, at wider layers than the default (--widths 16 32 48 64 96

@@ -1,4 +1,5 @@
-# The shipped detector's dataset (models/ssd_vgg.pt, `make models`, since 17 Dec):
+# The dataset of the detectors shipped from 17 Dec until 18 Dec 15:40 (since
+# then `make models` uses train_dr32.yaml: these sixteen worlds and sixteen more):
 # 5,600 train + 600 val images of the train_dr worlds (appearance randomised, each
 # seed drawing its ground and car layout: configs/worlds/train_dr.yaml), sixteen
 # training worlds of 350 images rather than eight of 700, so that more draws are
