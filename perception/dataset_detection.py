@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from vantage.artifacts import write_bytes_atomic, write_text_atomic
 from vantage.configfile import StrictModel, load_yaml
@@ -61,6 +61,18 @@ class DetectionDatasetConfig(StrictModel):
         "a box whose target the image shows less of (occlusion and the frame's border "
         "both count: visible_fraction x in_frame_fraction) is ignored"))
     seed: int = 0
+
+    @model_validator(mode="after")
+    def _split_by_world(self):
+        shared = sorted(set(self.train_seeds) & set(self.val_seeds))
+        if shared:
+            raise ValueError(f"train_seeds and val_seeds share worlds {shared}: the split "
+                             "is by world, so a val world must never be trained on")
+        for name in ("train_seeds", "val_seeds"):
+            seeds = getattr(self, name)
+            if len(set(seeds)) != len(seeds):
+                raise ValueError(f"{name} lists a world twice")
+        return self
 
 
 def _code_version() -> str:

@@ -38,3 +38,14 @@ def test_small_and_unseen_boxes():
                                     _truth((50, 60, 90, 80), cls="car", target_id=2)])
     small, car = annotate(shot, DetectionDatasetConfig(min_box_px=3))
     assert small["iscrowd"] == 1 and car["iscrowd"] == 0 and car["category_id"] == 1
+
+
+def test_a_val_world_can_not_be_a_training_world(tmp_path):
+    from vantage.configfile import ConfigError, load_yaml
+
+    bad = tmp_path / "leak.yaml"
+    bad.write_text("world: train_dr\ntrain_seeds: [0, 1, 100]\nval_seeds: [100, 101]\n")
+    with pytest.raises(ConfigError, match=r"share worlds \[100\]"):
+        load_yaml(DetectionDatasetConfig, bad)
+    with pytest.raises(ValueError, match="train_seeds lists a world twice"):
+        DetectionDatasetConfig(train_seeds=(3, 3))
