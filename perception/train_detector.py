@@ -86,20 +86,49 @@ class TrainConfig(StrictModel):
         "the smallest crop, as a share of the frame's width and height"))
 
 
+def available_memory_mb() -> float | None:
+    """The memory the kernel says a new allocation can have without swapping
+    (``MemAvailable`` of ``/proc/meminfo``); None where that is not known."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 class TrainImages:
     """The training split as the loop takes it: each image decoded once, at the
     model's input size (another size is resized, its boxes scaled), and kept in
     memory as uint8 while the cache holds less than ``cache_mb`` (5,600 camera
     frames are 1.7 GB); past that, images are decoded on every visit. Decoding a
-    batch's 16 PNGs took ~100 ms of a ~1 s step (2 threads, 17 Dec)."""
+    batch's 16 PNGs took ~100 ms of a ~1 s step (2 threads, 17 Dec).
+
+    The cache never takes more than ``MEMORY_SHARE`` of the memory available
+    when it is made: asked for more, it holds less and says so, rather than
+    growing into the out-of-memory killer an epoch later."""
+
+    MEMORY_SHARE = 0.7
 
     def __init__(self, dataset: CocoDetectionDataset, image_hw: tuple[int, int],
-                 cache_mb: float = 4096):
+                 cache_mb: float = 4096, available_mb: float | None = None):
         self.dataset = dataset
         self.hw = tuple(image_hw)
         self.targets = [dataset.target(i) for i in range(len(dataset))]
         h, w = self.hw
-        self._capacity = min(len(dataset), int(cache_mb * 2**20 // (h * w * 3)))
+        frame_mb = h * w * 3 / 2**20
+        wanted = min(len(dataset), int(cache_mb // frame_mb))
+        free = available_memory_mb() if available_mb is None else available_mb
+        if free is not None and wanted * frame_mb > self.MEMORY_SHARE * free:
+            fits = int(self.MEMORY_SHARE * free // frame_mb)
+            print(f"--cache-mb {cache_mb:g}: {wanted * frame_mb:,.0f} MB of decoded images "
+                  f"asked for, {free:,.0f} MB of memory available; caching "
+                  f"{fits * frame_mb:,.0f} MB ({fits} of {len(dataset)} images), the rest "
+                  "decoded on every visit", file=sys.stderr)
+            wanted = fits
+        self._capacity = wanted
         self._cache = np.empty((self._capacity, h, w, 3), dtype=np.uint8)
         self._cached = np.zeros(self._capacity, dtype=bool)
 
@@ -589,7 +618,8 @@ def setup(parser: argparse.ArgumentParser):
                              "height (default 0.5: targets up to 2x larger)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
-                             "(default 4096; 0 decodes every image on every visit)")
+                             "(default 4096; 0 decodes every image on every visit; never "
+                             "more than 70 %% of the memory available, with a warning)")
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args) -> int:

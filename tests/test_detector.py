@@ -565,3 +565,21 @@ def test_hog_person_detector_is_real_opencv():
     assert det.detect(np.full((240, 420, 3), 120, np.uint8)) == []
     with pytest.raises(ValueError):
         detection.create("hog-person", upscale=10)
+
+
+def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
+    from perception.train_detector import TrainImages, available_memory_mb
+
+    ds = CocoDetectionDataset(synthetic_dataset(tmp_path / "data"), "train")
+    frame_mb = 240 * 420 * 3 / 2**20
+    # asked for every image, with memory for two of them at the 0.7 share
+    imgs = TrainImages(ds, (240, 420), cache_mb=1000, available_mb=3 * frame_mb)
+    assert imgs._capacity == 2 < len(ds)
+    assert f"(2 of {len(ds)} images), the rest decoded on every visit" in capsys.readouterr().err
+    for i in range(len(ds)):  # the images past the cache are still read, every visit
+        assert np.array_equal(imgs.image(i), ds.load_image(i))
+    # room enough: what was asked, and nothing said
+    assert TrainImages(ds, (240, 420), cache_mb=1000, available_mb=1e6)._capacity == len(ds)
+    assert capsys.readouterr().err == ""
+    free = available_memory_mb()
+    assert free is None or free > 0
