@@ -27,23 +27,25 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch: the dataset of thirty-two
-# appearance-randomised training worlds (configs/detection/train_dr32.yaml: each
-# seed draws its ground and car layout, 11,200 train + 600 val images, ~4 min
-# with 2 workers on 18 Dec), then 10 epochs from scratch with anchors fitted to the
+# Rebuild the shipped detector from scratch: the dataset of 128
+# appearance-randomised training worlds (configs/detection/train_dr128.yaml: each
+# seed draws its ground and car layout, 22,400 train + 600 val images, ~10 min
+# with 2 workers on 18 Dec), then 5 epochs from scratch with anchors fitted to the
 # training boxes, the top-down path, each box's 4 best anchors matched
 # (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
 # the defaults, at wider layers than the default (--widths 16 32 48 64 96
-# --extra-width 96). Shipped since 18 Dec 15:40: 0.864 within 30 m on its val
-# worlds (the sixteen worlds' detector, 20 epochs over the same number of
-# steps: 0.851). 49.2 min on 2 cores (18 Dec 14:36-15:26, 270-311 s an epoch)
-# (models/README.md, "Thirty-two worlds, ten epochs").
-# `--config configs/detection/train_dr.yaml --epochs 20` trains the detector
-# shipped before it, on sixteen worlds
+# --extra-width 96), every decoded training image kept in memory (--cache-mb
+# 8000: 6.8 GB). Shipped since 18 Dec 19:00: 0.860 within 30 m on its val
+# worlds, 0.832 on the evaluation worlds (the thirty-two worlds' detector, 10
+# epochs over the same number of steps: 0.864, 0.800). 60.3 min on 2 cores
+# (18 Dec 17:10-18:10, 602-770 s an epoch) (models/README.md, "A hundred and
+# twenty-eight worlds, five epochs").
+# `--config configs/detection/train_dr32.yaml --epochs 10` trains the detector
+# shipped before it, on thirty-two worlds
 models: $(STAMP)
-	$(BIN)/vantage data detection --config configs/detection/train_dr32.yaml --out data/detection_dr32 --workers 2
-	$(BIN)/vantage train detector --data data/detection_dr32 --out models/ssd_vgg.pt --epochs 10 \
-		--widths 16 32 48 64 96 --extra-width 96
+	$(BIN)/vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
+	$(BIN)/vantage train detector --data data/detection_dr128 --out models/ssd_vgg.pt --epochs 5 \
+		--widths 16 32 48 64 96 --extra-width 96 --cache-mb 8000
 
 # Rebuild the navigation networks from the shipped detector (for the top-down
 # detector of 17 Dec 05:40 they ended >= 0.9 less often than the shipped pair,

@@ -69,13 +69,13 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
-    # eval world 200, target 0, from just east of north, 28 m: clear of trees
+    # eval world 200, target 0, from just west of north, 23 m: clear of trees
     # (see flight_plans), and below 0.9 for the shipped detector (teleport:
-    # 0.55; its neighbours 0.05 rad and 1 m away 0.59-0.62). The view used
-    # until 18 Dec 15:40 (6.0832 rad, 24 m; 0.57 with the detector shipped
-    # before) reads 0.90 with it: nothing to fly for.
-    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 0.05, "radius_m": 28.0,
-                   "initial": 0.55}]
+    # 0.38; its neighbours 0.05 rad and 1 m away 0.28-0.83). The view used
+    # until 18 Dec ~19:00 (0.05 rad, 28 m; 0.55 with the detector shipped
+    # before) reads 0.88 with it, and its neighbours 0.0-0.97.
+    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 6.1332, "radius_m": 23.0,
+                   "initial": 0.38}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
