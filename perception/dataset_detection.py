@@ -70,8 +70,9 @@ class DetectionDatasetConfig(StrictModel):
                              "is by world, so a val world must never be trained on")
         for name in ("train_seeds", "val_seeds"):
             seeds = getattr(self, name)
-            if len(set(seeds)) != len(seeds):
-                raise ValueError(f"{name} lists a world twice")
+            twice = sorted({s for s in seeds if seeds.count(s) > 1})
+            if twice:
+                raise ValueError(f"{name} lists worlds {twice} more than once")
         return self
 
 

@@ -47,5 +47,5 @@ def test_a_val_world_can_not_be_a_training_world(tmp_path):
     bad.write_text("world: train_dr\ntrain_seeds: [0, 1, 100]\nval_seeds: [100, 101]\n")
     with pytest.raises(ConfigError, match=r"share worlds \[100\]"):
         load_yaml(DetectionDatasetConfig, bad)
-    with pytest.raises(ValueError, match="train_seeds lists a world twice"):
-        DetectionDatasetConfig(train_seeds=(3, 3))
+    with pytest.raises(ValueError, match=r"train_seeds lists worlds \[3\] more than once"):
+        DetectionDatasetConfig(train_seeds=(3, 4, 3))
