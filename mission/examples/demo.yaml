@@ -8,7 +8,8 @@
 # detector shipped on 18 Dec ~19:00, trained on 128 worlds (eval world 0, this
 # car, 10 m altitude, bearings every 10 degrees, radii 14-30 m, initial
 # confidence 0.15-0.75; the proposal rendered: 0.49 -> 0.96; its neighbours
-# 10 degrees either side at 16 m read 0.38 and 0.50). That detector reads this
+# 10 degrees either side at 16 m read 0.38 and 0.50), then flown: 0.832 ->
+# 1.000 in one proposal, 6.3 m (18 Dec 18:17 UTC). That detector reads this
 # car >= 0.9 from 279 of the 324 views (the one before: 240), 25 read
 # 0.15-0.75. The start before (26 m on a bearing of 200 degrees, for the
 # detector shipped at 15:40: 0.61 -> 0.96) reads 0.905 with it.
