@@ -84,6 +84,10 @@ class TrainConfig(StrictModel):
         "probability of a zoom-in crop per image (zoom_batch): more large targets"))
     zoom_min_scale: float = Field(0.5, ge=0.1, le=1, description=(
         "the smallest crop, as a share of the frame's width and height"))
+    cls_loss: Literal["mining", "focal"] = Field("mining", description=(
+        "mining: SSD's cross-entropy over the positives and the 3:1 hardest negatives; "
+        "focal: every anchor's cross-entropy times (1 - p_true)^focal_gamma (ssd_losses)"))
+    focal_gamma: float = Field(2.0, ge=0, le=5, description="the focal loss's exponent")
 
 
 def available_memory_mb() -> float | None:
@@ -272,8 +276,8 @@ def ignored_anchors(ignore: torch.Tensor, anchors: torch.Tensor,
     return (box_intersection(ignore, anchors) >= cover * area[:, None]).any(0)
 
 
-def ssd_losses(model, x: torch.Tensor, targets: list[dict],
-               match_topk: int = 1) -> dict[str, torch.Tensor]:
+def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
+               cls_loss: str = "mining", focal_gamma: float = 2.0) -> dict[str, torch.Tensor]:
     """torchvision ``SSD``'s training losses for a batch already at the input size
     and normalised (``augment_batch``): the same anchors, box coding, smooth-L1
     and cross-entropy, and 3:1 hard-negative mining, so with ``match_topk=1``
@@ -284,7 +288,14 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
     Three things are done faster: the transform's per-image normalise-and-copy
     is skipped, the IoU with every anchor is ``perception.anchors.box_iou``
     (torchvision's numbers, ~4× faster), and the hardest negatives are summed
-    from one ``topk`` instead of torchvision's two sorts of every anchor."""
+    from one ``topk`` instead of torchvision's two sorts of every anchor.
+
+    ``cls_loss="focal"`` replaces the mining with the focal loss of RetinaNet
+    (Lin et al. 2017) on the softmax: every anchor that is not neutral adds its
+    cross-entropy times ``(1 - p)^focal_gamma``, ``p`` the probability it gives
+    its true class (background included), so the many easy negatives weigh
+    almost nothing and no anchor is dropped; both losses are divided by the
+    number of positives."""
     from torchvision.models.detection.image_list import ImageList
 
     from .anchors import box_iou
@@ -312,18 +323,38 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict],
                        else torch.zeros_like(cls_t, dtype=torch.bool))
     cls_targets = torch.stack(cls_targets)
     logits = head["cls_logits"]
-    cls_loss = nn.functional.cross_entropy(logits.reshape(-1, logits.size(-1)),
-                                           cls_targets.view(-1),
-                                           reduction="none").view(cls_targets.shape)
+    ce = nn.functional.cross_entropy(logits.reshape(-1, logits.size(-1)),
+                                     cls_targets.view(-1),
+                                     reduction="none").view(cls_targets.shape)
+    n = max(1, num_foreground)
+    box = torch.stack(bbox_loss).sum() / n
+    if cls_loss == "focal":
+        weight = (1.0 - torch.exp(-ce)).pow(focal_gamma)  # exp(-ce): the true class's p
+        return {"bbox_regression": box,
+                "classification": (weight * ce).masked_fill(torch.stack(neutral), 0).sum() / n}
+    if cls_loss != "mining":
+        raise ValueError(f"cls_loss {cls_loss!r}: 'mining' or 'focal'")
     foreground = cls_targets > 0
     num_negative = model.neg_to_pos_ratio * foreground.sum(1, keepdim=True)
-    negative_loss = cls_loss.masked_fill(foreground | torch.stack(neutral), -math.inf)
+    negative_loss = ce.masked_fill(foreground | torch.stack(neutral), -math.inf)
     k = min(int(num_negative.max()), negative_loss.size(1))
     hardest = negative_loss.topk(k, dim=1).values
     keep = (torch.arange(k, device=x.device) < num_negative) & torch.isfinite(hardest)
-    n = max(1, num_foreground)
-    return {"bbox_regression": torch.stack(bbox_loss).sum() / n,
-            "classification": (cls_loss[foreground].sum() + hardest[keep].sum()) / n}
+    return {"bbox_regression": box,
+            "classification": (ce[foreground].sum() + hardest[keep].sum()) / n}
+
+
+def background_prior(model, foreground_p: float = 0.01) -> None:
+    """Start every anchor at ``foreground_p`` for the objects (RetinaNet's prior):
+    the background logit's bias of each classification conv is set so that the
+    softmax gives background ``1 - foreground_p`` while the other logits are near
+    0. Without it the focal loss of thousands of unsure negatives swamps the
+    first steps."""
+    head = model.head.classification_head
+    k = head.num_columns
+    with torch.no_grad():
+        for conv in head.module_list:
+            conv.bias.view(-1, k)[:, 0] = math.log((k - 1) * (1 - foreground_p) / foreground_p)
 
 
 def crowd_target(boxes: torch.Tensor, n_kept: int, target: dict, crowd: str,
@@ -391,6 +422,8 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
     model = build_model(model_cfg)
     if init_model is not None:
         model.load_state_dict(init_model.state_dict())
+    elif cfg.cls_loss == "focal":
+        background_prior(model)
     # channels-last: a training step takes ~380 ms against ~490 ms in NCHW (batch 16,
     # 2 threads); the weights are the same numbers in another memory order
     model.backbone.channels_last = True
@@ -437,7 +470,8 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
             x, boxes = augment_batch(batch, both, rng, cfg, mean, std)
             targets = [crowd_target(b, len(k), images.targets[i], cfg.crowd, f)
                        for i, b, k, f in zip(idx, boxes, kept, inside, strict=True)]
-            loss_dict = ssd_losses(model, x, targets, cfg.match_topk)
+            loss_dict = ssd_losses(model, x, targets, cfg.match_topk, cfg.cls_loss,
+                                   cfg.focal_gamma)
             loss = loss_dict["bbox_regression"] + loss_dict["classification"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -616,6 +650,12 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--zoom-min-scale", type=float, default=0.5, metavar="S",
                         help="the smallest zoom crop, as a share of the frame's width and "
                              "height (default 0.5: targets up to 2x larger)")
+    parser.add_argument("--cls-loss", choices=("mining", "focal"), default="mining",
+                        help="mining (default): SSD's cross-entropy of the positives and the "
+                             "3:1 hardest negatives; focal: RetinaNet's focal loss over every "
+                             "anchor (softmax), the heads starting at 1 %% objects")
+    parser.add_argument("--focal-gamma", type=float, default=2.0,
+                        help="the focal loss's exponent (default 2)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit; never "
@@ -636,7 +676,8 @@ def setup(parser: argparse.ArgumentParser):
             "calibration": args.calibration, "anchors": args.anchors,
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
             "extra_width": args.extra_width, "match_topk": args.match_topk,
-            "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale},
+            "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale,
+            "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma},
             "command line")
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")

@@ -259,6 +259,57 @@ def test_ssd_losses_are_torchvisions_training_losses(top_down):
     assert more["bbox_regression"].item() != pytest.approx(ours["bbox_regression"].item())
 
 
+def test_focal_loss_is_every_anchors_cross_entropy_down_weighted():
+    import random
+
+    from perception.train_detector import (
+        TrainConfig,
+        augment_batch,
+        background_prior,
+        ssd_losses,
+    )
+
+    torch.manual_seed(0)
+    model = build_model(TINY).train()
+    images, boxes, labels = _batch()
+    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
+    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
+    targets = [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+    mined = ssd_losses(model, x, targets, 4)
+    # gamma 0 is plain cross-entropy over every anchor: mining that keeps every
+    # negative, where each image has a box (mining takes none from an empty image)
+    model.neg_to_pos_ratio = 10**9
+    every = ssd_losses(model, x[:3], targets[:3], 4)
+    model.neg_to_pos_ratio = 3
+    flat = ssd_losses(model, x[:3], targets[:3], 4, "focal", 0.0)
+    torch.testing.assert_close(flat["classification"], every["classification"])
+    torch.testing.assert_close(flat["bbox_regression"], every["bbox_regression"])
+    flat = ssd_losses(model, x, targets, 4, "focal", 0.0)
+    torch.testing.assert_close(flat["bbox_regression"], mined["bbox_regression"])
+    focal = ssd_losses(model, x, targets, 4, "focal", 2.0)
+    assert 0 < focal["classification"] < flat["classification"]
+    focal["classification"].backward()  # a loss the optimiser can follow
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+    with pytest.raises(ValueError, match="cls_loss"):
+        ssd_losses(model, x, targets, 4, "hinge")
+    # RetinaNet's prior: every anchor starts at ~1 % for the objects
+    background_prior(model)
+    with torch.no_grad():
+        logits = model.head(list(model.backbone(x).values()))["cls_logits"]
+    p_objects = logits.softmax(-1)[..., 1:].sum(-1)
+    assert 0.003 < float(p_objects.median()) < 0.03
+    # and from there it learns: a few Adam steps on the batch lower the loss
+    opt = torch.optim.Adam(model.parameters(), lr=5e-3)
+    seen = []
+    for _ in range(15):
+        loss = sum(ssd_losses(model, x, targets, 4, "focal", 2.0).values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        seen.append(loss.item())
+    assert seen[-1] < 0.7 * seen[0]
+
+
 def test_ignored_regions_are_neither_objects_nor_background():
     import random
 
