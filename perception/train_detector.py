@@ -300,6 +300,8 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
 
     from .anchors import box_iou
 
+    if cls_loss not in ("mining", "focal"):
+        raise ValueError(f"cls_loss {cls_loss!r}: 'mining' or 'focal'")
     features = list(model.backbone(x).values())
     head = model.head(features)
     hw = (int(x.shape[-2]), int(x.shape[-1]))
@@ -332,8 +334,6 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
         weight = (1.0 - torch.exp(-ce)).pow(focal_gamma)  # exp(-ce): the true class's p
         return {"bbox_regression": box,
                 "classification": (weight * ce).masked_fill(torch.stack(neutral), 0).sum() / n}
-    if cls_loss != "mining":
-        raise ValueError(f"cls_loss {cls_loss!r}: 'mining' or 'focal'")
     foreground = cls_targets > 0
     num_negative = model.neg_to_pos_ratio * foreground.sum(1, keepdim=True)
     negative_loss = ce.masked_fill(foreground | torch.stack(neutral), -math.inf)
