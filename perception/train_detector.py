@@ -88,6 +88,10 @@ class TrainConfig(StrictModel):
         "mining: SSD's cross-entropy over the positives and the 3:1 hardest negatives; "
         "focal: every anchor's cross-entropy times (1 - p_true)^focal_gamma (ssd_losses)"))
     focal_gamma: float = Field(2.0, ge=0, le=5, description="the focal loss's exponent")
+    near_weight: float = Field(1.0, ge=1, le=100, description=(
+        "an image showing a target within near_m is drawn this many times as often as "
+        "one that does not (1: every image once an epoch; near_order)"))
+    near_m: float = Field(30.0, gt=0, description="the distance near_weight counts as near")
 
 
 def available_memory_mb() -> float | None:
@@ -238,6 +242,28 @@ def zoom_batch(images: np.ndarray, boxes: list[np.ndarray], rng: random.Random,
         inside[k] = (kept / area).clip(0, 1).astype(np.float32)
         out_boxes[k] = (clipped - lo) * np.array([w / cw, h / ch, w / cw, h / ch], np.float32)
     return images, out_boxes, inside
+
+
+def near_images(dataset: CocoDetectionDataset, near_m: float) -> np.ndarray:
+    """bool[N]: which images show a target (not an ignored region) within
+    ``near_m`` metres of the camera, by the annotations' ``distance_m``."""
+    return np.array([any(not a.get("iscrowd") and a.get("distance_m", math.inf) <= near_m
+                         for a in dataset.annotations(i)) for i in range(len(dataset))],
+                    dtype=bool)
+
+
+def near_order(near: np.ndarray, weight: float, rng: random.Random) -> list[int]:
+    """An epoch's image order, as many draws as images, where a near image
+    (``near[i]``) is ``weight`` times as likely as another: drawn with
+    replacement, so an epoch sees some near images twice and skips some far
+    ones. ``weight`` 1 is a plain shuffle of every image, the same order
+    ``rng.shuffle`` gives."""
+    order = list(range(len(near)))
+    if weight == 1:
+        rng.shuffle(order)
+        return order
+    w = np.where(near, weight, 1.0)
+    return rng.choices(order, weights=w.tolist(), k=len(order))
 
 
 def match_anchors(iou: torch.Tensor, topk: int = 1, threshold: float = 0.5,
@@ -451,10 +477,15 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
     rng = random.Random(cfg.seed * 1000 + start_epoch)
     images = TrainImages(train_set, model_cfg.image_hw, cache_mb)
     mean, std = torch.tensor(model_cfg.image_mean), torch.tensor(model_cfg.image_std)
+    near = near_images(train_set, cfg.near_m)
+    if cfg.near_weight != 1:
+        share = cfg.near_weight * near.sum() / (cfg.near_weight * near.sum() + (~near).sum())
+        print(f"--near-weight {cfg.near_weight:g}: {near.sum()} of {len(near)} training images "
+              f"show a target within {cfg.near_m:g} m, {share:.0%} of the draws",
+              file=sys.stderr)
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
-        order = list(range(len(train_set)))
-        rng.shuffle(order)
+        order = near_order(near, cfg.near_weight, rng)
         t0 = time.perf_counter()
         losses = []
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -656,6 +687,13 @@ def setup(parser: argparse.ArgumentParser):
                              "anchor (softmax), the heads starting at 1 %% objects")
     parser.add_argument("--focal-gamma", type=float, default=2.0,
                         help="the focal loss's exponent (default 2)")
+    parser.add_argument("--near-weight", type=float, default=1.0, metavar="W",
+                        help="draw images that show a target within --near-m W times as "
+                             "often as the others, with replacement (default 1: each image "
+                             "once an epoch)")
+    parser.add_argument("--near-m", type=float, default=30.0, metavar="M",
+                        help="the distance --near-weight counts as near (default 30, issue "
+                             "5's accuracy range)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit; never "
@@ -677,7 +715,8 @@ def setup(parser: argparse.ArgumentParser):
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
             "extra_width": args.extra_width, "match_topk": args.match_topk,
             "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale,
-            "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma},
+            "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma,
+            "near_weight": args.near_weight, "near_m": args.near_m},
             "command line")
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")

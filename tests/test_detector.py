@@ -429,6 +429,37 @@ def test_zoom_batch_crops_scales_and_cuts_boxes():
     assert t["labels"].tolist() == [1, 2, 1] and torch.equal(t["ignore"], rows[3:])
 
 
+def test_near_weight_draws_images_with_a_near_target_more_often(tmp_path):
+    import random
+
+    from perception.train_detector import TrainConfig, near_images, near_order
+
+    data = CocoDetectionDataset(synthetic_dataset(tmp_path / "d", n=40), "train")
+    near = near_images(data, 30.0)
+    # by hand: a kept box within 30 m; the ignored speck at 58 m never counts
+    expected = [any(not a["iscrowd"] and a["distance_m"] <= 30 for a in data.annotations(i))
+                for i in range(len(data))]
+    assert near.tolist() == expected and 0 < near.sum() < len(near)
+    assert not near_images(data, 1.0).any()
+
+    # weight 1: the plain shuffle of every image, the stream the recipe always drew
+    order, ref = near_order(near, 1.0, random.Random(3)), list(range(len(near)))
+    random.Random(3).shuffle(ref)
+    assert order == ref
+
+    # weight 4: as many draws as images, each near image ~4x as likely as a far one
+    rng = random.Random(0)
+    counts = np.zeros(len(near))
+    for _ in range(500):
+        drawn = near_order(near, 4.0, rng)
+        assert len(drawn) == len(near)
+        np.add.at(counts, drawn, 1)
+    ratio = counts[near].mean() / counts[~near].mean()
+    assert 3.6 < ratio < 4.4
+    with pytest.raises(ValueError, match="near_weight"):
+        TrainConfig(data="unused", near_weight=0.5)
+
+
 def test_train_images_cache_and_resize(tmp_path):
     from PIL import Image
 
