@@ -13,12 +13,15 @@ of the vehicle's system.
     link.start()                               # receive thread + heartbeat
     link.wait_heartbeat(timeout_s=10)          # LinkTimeout if the vehicle is silent
     link.command(400, 1)                       # arm: CommandDenied / LinkTimeout on failure
+    link.param("GF_ACTION")                    # read: PARAM_REQUEST_READ -> PARAM_VALUE
+    link.param("GF_ACTION", 3)                 # set: PARAM_SET -> the value kept (3.0)
 """
 
 from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import threading
 import time
@@ -28,6 +31,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, extensions) before pymavlink loads
 
 from pymavlink import mavutil  # noqa: E402
+
+from flightsim.mavlink_units import int32_to_param_float, param_float_to_int32  # noqa: E402
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink
@@ -52,6 +57,14 @@ class CommandDenied(CompanionError):
         self.result = int(result)
         name = RESULT_NAMES.get(self.result, str(self.result))
         super().__init__(f"command {command_name(command)} refused by the vehicle: {name}")
+
+
+class ParamRejected(CompanionError):
+    """The vehicle answered a PARAM_SET with another value than the one sent."""
+
+    def __init__(self, name: str, wanted: float, kept: float):
+        super().__init__(f"parameter {name}: set to {wanted:g}, the vehicle keeps {kept:g}")
+        self.name, self.wanted, self.kept = name, wanted, kept
 
 
 class LinkTimeout(CompanionError):
@@ -108,6 +121,8 @@ class Link:
         self._send_lock = threading.Lock()
         self._cond = threading.Condition()
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, wall time)
+        # name -> (value, MAV_PARAM_TYPE, wall time) of the last PARAM_VALUE, INT32s decoded
+        self._params: dict[str, tuple[float, int, float]] = {}
         self._last_heartbeat_wall: float | None = None
         self.vehicle_heartbeat = None  # the last HEARTBEAT of the target
         self._stop = threading.Event()
@@ -186,6 +201,16 @@ class Link:
                 with self._cond:
                     self._acks[m.command] = (m.result, time.monotonic())
                     self._cond.notify_all()
+        elif t == "PARAM_VALUE" and src == self.target_system \
+                and m.get_srcComponent() == self.target_component:
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(
+                errors="replace")
+            name = name.rstrip("\x00")
+            value = m.param_value
+            if m.param_type != mavlink.MAV_PARAM_TYPE_REAL32:
+                value = float(param_float_to_int32(value))  # PX4 sends INT32s bytewise
+            with self._cond:
+                self._params[name] = (value, m.param_type, time.monotonic())
         for fn in list(self.listeners):
             try:
                 fn(m)
@@ -269,6 +294,54 @@ class Link:
                       command, 0, 0, *args)
 
         self._command(command, send, timeout_s, retries, done)
+
+    def param(self, name: str, value: float | None = None, timeout_s: float = 0.5,
+              retries: int = 8) -> float:
+        """The vehicle's parameter ``name``, read (``value`` None) or set.
+
+        A read is PARAM_REQUEST_READ; a set reads the parameter's type first
+        (INT32 or REAL32: PX4 takes an INT32 bytewise in the float field), then
+        sends PARAM_SET. Either is answered by PARAM_VALUE, the value the vehicle
+        now keeps: one other than ``value`` raises :class:`ParamRejected`
+        (unknown names are never answered, so they end in :class:`LinkTimeout`).
+        Resent after ``timeout_s`` without an answer, as :meth:`command` is.
+        """
+        if len(name.encode()) > 16:
+            raise ValueError(f"parameter names have at most 16 characters: {name!r}")
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"parameter {name}: {value} is not a finite number")
+        pid = name.encode()
+        kind, got = self._param_exchange(
+            name, lambda: self.send("param_request_read", self.target_system,
+                                    self.target_component, pid, -1), timeout_s, retries)
+        if value is None:
+            return got
+        if kind != mavlink.MAV_PARAM_TYPE_REAL32:
+            wire = int32_to_param_float(int(round(value)))
+            want = float(int(round(value)))
+        else:
+            wire = want = float(value)
+        _, kept = self._param_exchange(
+            name, lambda: self.send("param_set", self.target_system, self.target_component,
+                                    pid, wire, kind), timeout_s, retries)
+        # REAL32 travels as a float32: compare at its precision
+        if abs(kept - want) > 1e-6 * max(1.0, abs(want)):
+            raise ParamRejected(name, want, kept)
+        return kept
+
+    def _param_exchange(self, name: str, send: Callable[[], None], timeout_s: float,
+                        retries: int) -> tuple[int, float]:
+        def answered(since: float) -> bool:
+            return self._params.get(name, (0.0, 0, -1.0))[2] >= since
+
+        for _ in range(retries):
+            sent = time.monotonic()
+            send()
+            with self._cond:
+                if self._cond.wait_for(lambda s=sent: answered(s), timeout_s):
+                    value, kind, _ = self._params[name]
+                    return kind, value
+        raise LinkTimeout(f"PARAM_VALUE {name}", timeout_s * retries)
 
     def _command(self, command: int, send: Callable[[int], None], timeout_s: float,
                  retries: int, done: Callable[[], bool] | None) -> None:

@@ -26,7 +26,7 @@ from companion.search import PATTERNS, Search, SearchConfig, SearchResult
 from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
 from companion.video import VideoInput
 
-from .schema import Mission
+from .schema import FC_FENCE_ACTIONS, Mission
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +196,28 @@ HANDLERS: dict[str, Callable[[MissionContext, object], None]] = {
 }
 
 
+def autopilot_fence(mission: Mission) -> dict[str, float]:
+    """The autopilot's fence parameters for ``mission`` (empty: ``fc_action: none``):
+    the mission's cylinder about home, ``fc_margin_m`` wider and higher, so the
+    companion's own clipping acts first and the autopilot's only if it fails."""
+    g = mission.geofence
+    if g.fc_action == "none":
+        return {}
+    return {"GF_MAX_HOR_DIST": g.radius_m + g.fc_margin_m,
+            "GF_MAX_VER_DIST": g.max_alt_m + g.fc_margin_m,
+            "GF_ACTION": float(FC_FENCE_ACTIONS[g.fc_action])}
+
+
+def set_params(vehicle: Vehicle, params: dict[str, float], before: dict[str, float]) -> None:
+    """Set each parameter (:meth:`companion.link.Link.param`), keeping in
+    ``before`` the value each had as it goes, so the ones set before a failure
+    can be put back too."""
+    for name, value in params.items():
+        old = vehicle.link.param(name)
+        before.setdefault(name, old)
+        vehicle.link.param(name, value)
+
+
 def run_mission(mission: Mission, vehicle: Vehicle, video: VideoInput, detector,
                 policy_for: Callable[[str], object],
                 on_event: Callable[[str, dict], None] | None = None,
@@ -210,7 +232,11 @@ def run_mission(mission: Mission, vehicle: Vehicle, video: VideoInput, detector,
         if on_event is not None:
             on_event(kind, data)
 
+    fence, before = autopilot_fence(mission), {}
     try:
+        if fence:
+            set_params(vehicle, fence, before)
+            event("autopilot_fence", params=fence, before=before)
         for i, (kind, step) in enumerate(mission.steps):
             event("step", index=i, step=kind, args=step.model_dump())
             HANDLERS[kind](ctx, step)
@@ -223,5 +249,24 @@ def run_mission(mission: Mission, vehicle: Vehicle, video: VideoInput, detector,
         result.error = f"{type(err).__name__}: {err}"
         event("mission_failed", reason=result.error)
         vehicle.stop()  # leave it in Hold
+    if before:
+        _restore_params(vehicle, before, event)
     event("mission_end", **result.summary())
     return result
+
+
+def _restore_params(vehicle: Vehicle, before: dict[str, float], event) -> None:
+    """Put the autopilot's parameters back once the vehicle is disarmed; armed (a
+    mission that failed or was taken over in the air) its fence stays up."""
+    if vehicle.tm.armed:
+        log.warning("mission ended armed: the autopilot's fence stays set (%s)",
+                    ", ".join(before))
+        event("autopilot_fence_kept", params=list(before), reason="armed")
+        return
+    try:
+        set_params(vehicle, before, {})
+    except CompanionError as err:
+        log.warning("the autopilot's fence parameters were not put back: %s", err)
+        event("autopilot_fence_kept", params=list(before), reason=str(err))
+        return
+    event("autopilot_fence_restored", params=before)

@@ -4,7 +4,7 @@
 
     name: demo
     speed_m_s: 4                       # horizontal speed of offboard legs
-    geofence: {radius_m: 80, min_alt_m: 3, max_alt_m: 40}
+    geofence: {radius_m: 80, min_alt_m: 3, max_alt_m: 40}   # fc_action: hold, fc_margin_m: 5
     steps:
       - takeoff: {altitude_m: 8}
       - goto: {ned_m: [-2, 0, -8], yaw_deg: 0}
@@ -186,10 +186,21 @@ STEP_KINDS: dict[str, type[StrictModel]] = {
 }
 
 
+#: the autopilot's GF_ACTION for each ``geofence.fc_action`` (PX4's numbering)
+FC_FENCE_ACTIONS = {"warn": 1, "hold": 2, "rtl": 3, "land": 5}
+
+
 class GeofenceConfig(StrictModel):
     radius_m: float = Field(80.0, gt=0)
     min_alt_m: float = Field(3.0, ge=0)
     max_alt_m: float = Field(40.0, gt=0)
+    #: the autopilot's own fence, a backstop to the companion's clipping: set for the
+    #: mission (GF_MAX_HOR_DIST = radius_m + fc_margin_m, GF_MAX_VER_DIST = max_alt_m +
+    #: fc_margin_m, GF_ACTION) and put back once the vehicle is on the ground; a
+    #: breach is a mode change the companion did not ask for, so it yields.
+    #: ``none`` leaves the autopilot's fence parameters as they are
+    fc_action: Literal["none", "warn", "hold", "rtl", "land"] = "hold"
+    fc_margin_m: float = Field(5.0, ge=0, le=100)
 
 
 class MissionHeader(StrictModel):

@@ -148,6 +148,18 @@ def test_silent_vehicle_is_a_link_timeout():
         link.close()
 
 
+def test_a_bad_parameter_is_refused_before_anything_is_sent():
+    link = Link(f"udpin:127.0.0.1:{free_port()}")
+    try:
+        for value in (math.nan, math.inf):
+            with pytest.raises(ValueError, match="GF_MAX_HOR_DIST: .* not a finite number"):
+                link.param("GF_MAX_HOR_DIST", value)
+        with pytest.raises(ValueError, match="at most 16 characters"):
+            link.param("GF_MAX_HOR_DIST_TOO_LONG")
+    finally:
+        link.close()
+
+
 def test_mode_names_follow_px4_custom_mode():
     assert mode_name(OFFBOARD) == "OFFBOARD"
     assert mode_name(HOLD) == "HOLD"

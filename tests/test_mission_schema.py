@@ -52,6 +52,23 @@ def test_geofence_and_order_checked_before_flight():
     assert "a mission starts with takeoff" in text
 
 
+def test_the_autopilots_fence_is_the_missions_widened_or_none():
+    from mission.runner import autopilot_fence
+
+    steps = [{"takeoff": {"altitude_m": 8}}, {"land": {}}]
+    m = validate_mission({"geofence": {"radius_m": 20, "max_alt_m": 10}, "steps": steps})
+    assert autopilot_fence(m) == {"GF_MAX_HOR_DIST": 25.0, "GF_MAX_VER_DIST": 15.0,
+                                  "GF_ACTION": 2.0}  # hold, 5 m outside: the defaults
+    m = validate_mission({"geofence": {"radius_m": 20, "max_alt_m": 10, "fc_action": "rtl",
+                                       "fc_margin_m": 0}, "steps": steps})
+    assert autopilot_fence(m) == {"GF_MAX_HOR_DIST": 20.0, "GF_MAX_VER_DIST": 10.0,
+                                  "GF_ACTION": 3.0}
+    m = validate_mission({"geofence": {"fc_action": "none"}, "steps": steps})
+    assert autopilot_fence(m) == {}
+    with pytest.raises(ConfigError, match="geofence.fc_action"):
+        validate_mission({"geofence": {"fc_action": "terminate"}, "steps": steps})
+
+
 def test_cli_check(tmp_path, capsys):
     assert main(["mission", "check", EXAMPLES[0]]) == 0
     assert "ok: mission" in capsys.readouterr().out

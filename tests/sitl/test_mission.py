@@ -148,6 +148,64 @@ def test_ground_station_hold_during_a_mission_orbit_stops_the_mission(tmp_path):
         print(rig.close())
 
 
+@pytest.mark.sitl
+def test_the_missions_fence_is_the_autopilots_too_and_a_breach_stops_the_companion(tmp_path):
+    from companion.link import LinkTimeout, ParamRejected
+    from companion.vehicle import PilotOverride
+    from mission.schema import validate_mission
+
+    names = ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "GF_ACTION")
+    mission = validate_mission({"geofence": {"radius_m": 30, "max_alt_m": 12},
+                                "steps": [{"takeoff": {"altitude_m": 6}},
+                                          {"goto": {"ned_m": [5, 0, -6]}}, {"land": {}}]})
+    rig = CompanionRig(tmp_path)
+    v = rig.vehicle
+    events, in_flight = [], {}
+
+    def on_event(kind, data):
+        events.append(kind)
+        if kind == "step" and data["step"] == "goto":  # what the autopilot keeps, mid-mission
+            in_flight.update({n: v.link.param(n) for n in names})
+
+    try:
+        v.wait_connected(30.0)
+        before = {n: v.link.param(n) for n in names}
+        assert before == {"GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0, "GF_ACTION": 1.0}
+        with pytest.raises(ParamRejected, match="set to 20000, the vehicle keeps 0"):
+            v.link.param("GF_MAX_HOR_DIST", 20000.0)  # past its 10,000 m maximum
+        with pytest.raises(LinkTimeout, match="PARAM_VALUE GF_NO_SUCH"):
+            v.link.param("GF_NO_SUCH", 1.0, timeout_s=0.3, retries=2)  # never answered
+        # a fence the autopilot will not take fails the mission before take-off
+        wide = mission.model_copy(update={"geofence": mission.geofence.model_copy(
+            update={"radius_m": 10000.0})})
+        res = run_mission(wide, v, rig.video, RedCarDetector(), lambda name: None)
+        assert not res.completed and res.steps_done == [] and not v.tm.armed
+        assert res.error == ("ParamRejected: parameter GF_MAX_HOR_DIST: set to 10005, "
+                             "the vehicle keeps 0")
+        res = run_mission(mission, v, rig.video, RedCarDetector(), lambda name: None,
+                          on_event=on_event)
+        assert res.completed and res.disarmed, res.error
+        assert in_flight == {"GF_MAX_HOR_DIST": 35.0, "GF_MAX_VER_DIST": 17.0, "GF_ACTION": 2.0}
+        assert {n: v.link.param(n) for n in names} == before  # put back on the ground
+        assert events.index("autopilot_fence") < events.index("step")
+        assert "autopilot_fence_restored" in events
+
+        # the backstop: a companion that flies past the autopilot's fence is stopped
+        # there (Hold, PX4's GF_ACTION 2) and yields, as to any mode it did not ask for
+        v.link.param("GF_MAX_HOR_DIST", 8.0)
+        v.link.param("GF_ACTION", 2)
+        v.takeoff(5.0)
+        with pytest.raises(PilotOverride, match="left OFFBOARD for HOLD"):
+            v.fly_to((20.0, 0.0, -5.0), timeout_s=30.0)
+        assert not v.streamer.running
+        assert any("Geofence violated: max distance from home" in t for t in v.tm.texts)
+        t_end = v.tm.time_us + 2_000_000  # held where it crossed, not flown on
+        v.wait_until(lambda: v.tm.time_us >= t_end, 3.0, "two seconds", check=False)
+        assert v.tm.mode == "HOLD" and 8.0 < v.tm.pos_ned_m[0] < 14.0
+    finally:
+        print(rig.close())
+
+
 SEARCH_CAR_NE = (28.0, 20.0)
 SEARCH_WORLD = {**WORLD, "objects": [{**WORLD["objects"][0], "pos_ne_m": list(SEARCH_CAR_NE)}]}
 
