@@ -299,9 +299,10 @@ class Link:
               retries: int = 8) -> float:
         """The vehicle's parameter ``name``, read (``value`` None) or set.
 
-        A read is PARAM_REQUEST_READ; a set reads the parameter's type first
-        (INT32 or REAL32: PX4 takes an INT32 bytewise in the float field), then
-        sends PARAM_SET. Either is answered by PARAM_VALUE, the value the vehicle
+        A read is PARAM_REQUEST_READ; a set needs the parameter's type (INT32
+        or REAL32: PX4 takes an INT32 bytewise in the float field), so it reads
+        the parameter first unless a PARAM_VALUE of it came before, then sends
+        PARAM_SET. Either is answered by PARAM_VALUE, the value the vehicle
         now keeps: one other than ``value`` raises :class:`ParamRejected`
         (unknown names are never answered, so they end in :class:`LinkTimeout`).
         Resent after ``timeout_s`` without an answer, as :meth:`command` is.
@@ -311,11 +312,16 @@ class Link:
         if value is not None and not math.isfinite(value):
             raise ValueError(f"parameter {name}: {value} is not a finite number")
         pid = name.encode()
-        kind, got = self._param_exchange(
-            name, lambda: self.send("param_request_read", self.target_system,
-                                    self.target_component, pid, -1), timeout_s, retries)
-        if value is None:
-            return got
+        with self._cond:
+            known = self._params.get(name)
+        if value is None or known is None:
+            kind, got = self._param_exchange(
+                name, lambda: self.send("param_request_read", self.target_system,
+                                        self.target_component, pid, -1), timeout_s, retries)
+            if value is None:
+                return got
+        else:
+            kind = known[1]  # a parameter's type does not change
         if kind != mavlink.MAV_PARAM_TYPE_REAL32:
             wire = int32_to_param_float(int(round(value)))
             want = float(int(round(value)))

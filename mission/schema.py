@@ -196,7 +196,7 @@ class GeofenceConfig(StrictModel):
     max_alt_m: float = Field(40.0, gt=0)
     #: the autopilot's own fence, a backstop to the companion's clipping: set for the
     #: mission (GF_MAX_HOR_DIST = radius_m + fc_margin_m, GF_MAX_VER_DIST = max_alt_m +
-    #: fc_margin_m, GF_ACTION) and put back once the vehicle is on the ground; a
+    #: fc_margin_m, GF_ACTION) and put back once the vehicle is disarmed after it; a
     #: breach is a mode change the companion did not ask for, so it yields.
     #: ``none`` leaves the autopilot's fence parameters as they are
     fc_action: Literal["none", "warn", "hold", "rtl", "land"] = "hold"
