@@ -21,6 +21,15 @@ def run_cli(args) -> int:
     if args.action == "check":
         kinds = ", ".join(k for k, _ in mission.steps)
         print(f"{args.file}: ok: mission {mission.name!r}, {len(mission.steps)} steps ({kinds})")
+        from .runner import autopilot_fence
+
+        fence = autopilot_fence(mission)
+        if fence:
+            print("  autopilot fence while it flies: " + ", ".join(
+                f"{k} {v:g}" for k, v in fence.items())
+                + f" ({mission.geofence.fc_action}); put back once disarmed")
+        else:
+            print("  autopilot fence: left as it is (fc_action: none)")
         return 0
     from companion.daemon import serve
     from companion.link import CompanionError

@@ -71,7 +71,11 @@ def test_the_autopilots_fence_is_the_missions_widened_or_none():
 
 def test_cli_check(tmp_path, capsys):
     assert main(["mission", "check", EXAMPLES[0]]) == 0
-    assert "ok: mission" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "ok: mission" in out
+    g = load_mission(EXAMPLES[0]).geofence  # what the mission will set on the autopilot
+    assert (f"autopilot fence while it flies: GF_MAX_HOR_DIST {g.radius_m + 5:g}, "
+            f"GF_MAX_VER_DIST {g.max_alt_m + 5:g}, GF_ACTION 2 (hold)") in out
     bad = tmp_path / "b.yaml"
     bad.write_text("steps: [{takeoff: {altitude_m: 500}}]\n")
     assert main(["mission", "check", str(bad)]) == 2
