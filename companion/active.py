@@ -181,8 +181,11 @@ class ActivePerception:
         self._last_pos = p
 
     def select(self, pf: PosedFrame, dets) -> tuple[float, tuple | None]:
-        """The target of interest in this frame: (confidence, box)."""
-        cands = [d for d in dets if d.label == self.cfg.label]
+        """The target of interest in this frame: (confidence, box). A detection the
+        (calibrated) detector scores 0 is no evidence and does not count: its box
+        neither triggers an episode nor moves the track, as in teleport evaluation,
+        where a spawn needs 0 < confidence."""
+        cands = [d for d in dets if d.label == self.cfg.label and d.score > 0.0]
         if not cands:
             return 0.0, None
         est = self.track.estimate

@@ -143,7 +143,11 @@ class ONNXDetector(Detector):
 
 
 def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
-    """Export a trained ``ssd-vgg`` checkpoint to ONNX plus ``<out>.yaml`` adapter."""
+    """Export a trained ``ssd-vgg`` checkpoint to ONNX plus ``<out>.yaml`` adapter.
+
+    The graph is the detector's :class:`perception.ssd_infer.FrozenSSD` (BatchNorm
+    folded, box voting as the checkpoint's config says) for one frame, ``[1, H,
+    W, 3]`` RGB 0–255 as float32: what ``ssd-vgg`` detects, onnxruntime detects."""
     import io
 
     import torch
@@ -151,23 +155,35 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
 
     from vantage.artifacts import write_bytes_atomic, write_text_atomic
 
+    from .ssd_infer import FrozenSSD
     from .ssd_vgg import load_checkpoint
 
     model, config, meta = load_checkpoint(checkpoint)
     h, w = config.image_hw
+    frozen = FrozenSSD(model.float().eval(), config.image_hw, config.box_voting_iou)
+
+    class _OneFrame(torch.nn.Module):
+        def __init__(self, net: FrozenSSD):
+            super().__init__()
+            self.net = net
+
+        def forward(self, frames):
+            out = self.net(frames)[0]
+            return out["boxes"], out["scores"], out["labels"]
+
     buf = io.BytesIO()
     with warnings.catch_warnings():
         # the tracer warns that anchors become constants: right for a fixed input size
         warnings.simplefilter("ignore")
-        torch.onnx.export(model, ([torch.rand(3, h, w)],), buf, opset_version=17,
-                          input_names=["images"], output_names=["boxes", "scores", "labels"],
-                          dynamo=False)
+        torch.onnx.export(_OneFrame(frozen), (torch.rand(1, h, w, 3) * 255,), buf,
+                          opset_version=17, input_names=["images"],
+                          output_names=["boxes", "scores", "labels"], dynamo=False)
     out_path = write_bytes_atomic(out_path, buf.getvalue())
     adapter = {
         "model": out_path.name,
         "classes": list(config.classes),
-        "input": {"name": "images", "layout": "CHW", "height": h, "width": w,
-                  "scale": 1.0 / 255.0},
+        "input": {"name": "images", "layout": "NHWC", "height": h, "width": w,
+                  "scale": 1.0},
         "outputs": {"boxes": "boxes", "scores": "scores", "labels": "labels",
                     "box_format": "xyxy", "normalized": False, "label_offset": 1},
         "score_thresh": config.score_thresh,

@@ -15,10 +15,19 @@ four things once, or not at all:
   of size 3 it is 14× slower (0.93 against 0.07 ms).
 
 The box coding, clipping, batched NMS and limits are torchvision's own, in
-torchvision's order. So the output is ``SSD.forward``'s in eval mode to float
-rounding: ``tests/test_detector.py`` checks it, and on 100 rendered val frames
-the shipped detector's 5,000 detections kept their labels, with boxes within
-0.0007 px.
+torchvision's order. So with ``box_voting_iou=None`` the output is
+``SSD.forward``'s in eval mode to float rounding: ``tests/test_detector.py``
+checks it, and on 100 rendered val frames the shipped detector's 5,000
+detections kept their labels, with boxes within 0.0007 px.
+
+With ``box_voting_iou`` set (the ``ssd-vgg`` default, 0.5), each box NMS keeps
+is then replaced by the score-weighted mean of the candidates of its class
+that overlap it at that IoU or more, itself included (box voting: Gidaris &
+Komodakis 2015). Labels, scores and their order are unchanged. NMS throws away
+the neighbours' evidence of where the edges are; for a person 6 px wide a
+pixel is the difference between IoU 0.4 and 0.6. On the shipped detector it
+lifts mAP@0.5 within 30 m by 0.007–0.010 on three sets of val worlds
+(models/README.md, "Box voting").
 
 The weights are copied when it is built: later changes to the ``SSD`` do not
 reach it.
@@ -52,11 +61,16 @@ def fold_batchnorm(module: nn.Module) -> nn.Module:
 
 
 class FrozenSSD(nn.Module):
-    """``FrozenSSD(model, image_hw)(frames: uint8 Tensor[N, H, W, 3]) ->
-    list[{"boxes", "scores", "labels"}]``, as ``SSD`` in eval mode gives."""
+    """``FrozenSSD(model, image_hw, box_voting_iou=None)(frames: uint8 Tensor[N, H, W, 3])
+    -> list[{"boxes", "scores", "labels"}]``, as ``SSD`` in eval mode gives (then
+    box voting where ``box_voting_iou`` is set)."""
 
-    def __init__(self, model: SSD, image_hw: tuple[int, int]):
+    def __init__(self, model: SSD, image_hw: tuple[int, int],
+                 box_voting_iou: float | None = None):
         super().__init__()
+        if box_voting_iou is not None and not 0.0 < box_voting_iou <= 1.0:
+            raise ValueError(f"box_voting_iou must be in (0, 1] or None, got {box_voting_iou}")
+        self.box_voting_iou = box_voting_iou
         self.image_hw = tuple(int(v) for v in image_hw)
         cl = torch.channels_last
         self.backbone = fold_batchnorm(copy.deepcopy(model.backbone).eval()).to(memory_format=cl)
@@ -107,5 +121,27 @@ class FrozenSSD(nn.Module):
         boxes_t, scores_t, labels_t = torch.cat(boxes), torch.cat(kept_scores), torch.cat(labels)
         keep = box_ops.batched_nms(boxes_t, scores_t, labels_t, self.nms_thresh)
         keep = keep[: self.detections_per_img]
-        return {"boxes": boxes_t[keep], "scores": scores_t[keep], "labels": labels_t[keep]}
+        boxes_k = boxes_t[keep]
+        if self.box_voting_iou is not None and keep.numel():
+            boxes_k = vote_boxes(boxes_k, labels_t[keep], boxes_t, scores_t, labels_t,
+                                 self.box_voting_iou)
+            # a mean of clipped boxes is inside the image but for float rounding
+            # (420.00003 on an untrained net's candidates): clip again
+            boxes_k = box_ops.clip_boxes_to_image(boxes_k, self.image_hw)
+        return {"boxes": boxes_k, "scores": scores_t[keep], "labels": labels_t[keep]}
+
+
+def vote_boxes(kept: torch.Tensor, kept_labels: torch.Tensor, boxes: torch.Tensor,
+               scores: torch.Tensor, labels: torch.Tensor, iou: float) -> torch.Tensor:
+    """Box voting: each of ``kept`` (``[K, 4]`` xyxy, NMS's survivors, themselves
+    among ``boxes``) becomes the ``scores``-weighted mean of the ``boxes`` of its
+    label that overlap it at IoU ≥ ``iou``."""
+    # on coordinate columns: torchvision's box_iou builds [K, N, 2] tensors that
+    # PyTorch splits across threads, which for a few hundred boxes costs more
+    # than it saves (29 ms against 0.1 ms beside another busy process)
+    from .anchors import box_iou
+
+    near = (box_iou(kept, boxes) >= iou) & (kept_labels[:, None] == labels[None, :])
+    weight = torch.where(near, scores[None, :], torch.zeros((), dtype=scores.dtype))
+    return (weight @ boxes) / weight.sum(1, keepdim=True)
 

@@ -57,6 +57,10 @@ class SSDVGGConfig:
     nms_thresh: float = 0.45
     detections_per_img: int = 50
     topk_candidates: int = 200
+    # after NMS, each box is the score-weighted mean of its class's candidates
+    # that overlap it at this IoU (perception.ssd_infer.vote_boxes); None: off,
+    # torchvision's SSD boxes exactly
+    box_voting_iou: float | None = 0.5
     # ImageNet-style normalisation; the values are ours, no pretrained weights
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
@@ -304,7 +308,7 @@ class SSDVGGDetector(Detector):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model = model.to(self.device).eval()
         # what detect() runs: the same detections, BatchNorm folded, channels-last
-        self.frozen = FrozenSSD(self.model, self.config.image_hw)
+        self.frozen = FrozenSSD(self.model, self.config.image_hw, self.config.box_voting_iou)
         cal = self.meta.get("calibration")
         if calibrate and cal:
             from .calibration import calibration_from_dict

@@ -92,6 +92,9 @@ class TrainConfig(StrictModel):
         "an image showing a target within near_m is drawn this many times as often as "
         "one that does not (1: every image once an epoch; near_order)"))
     near_m: float = Field(30.0, gt=0, description="the distance near_weight counts as near")
+    diou_weight: float = Field(0.0, ge=0, le=20, description=(
+        "adds this many times the distance-IoU loss of the decoded positive boxes to "
+        "the smooth-L1 box loss (ssd_losses; 0: SSD's box loss alone)"))
 
 
 def available_memory_mb() -> float | None:
@@ -303,7 +306,8 @@ def ignored_anchors(ignore: torch.Tensor, anchors: torch.Tensor,
 
 
 def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
-               cls_loss: str = "mining", focal_gamma: float = 2.0) -> dict[str, torch.Tensor]:
+               cls_loss: str = "mining", focal_gamma: float = 2.0,
+               diou_weight: float = 0.0) -> dict[str, torch.Tensor]:
     """torchvision ``SSD``'s training losses for a batch already at the input size
     and normalised (``augment_batch``): the same anchors, box coding, smooth-L1
     and cross-entropy, and 3:1 hard-negative mining, so with ``match_topk=1``
@@ -321,8 +325,16 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
     cross-entropy times ``(1 - p)^focal_gamma``, ``p`` the probability it gives
     its true class (background included), so the many easy negatives weigh
     almost nothing and no anchor is dropped; both losses are divided by the
-    number of positives."""
+    number of positives.
+
+    ``diou_weight > 0`` adds that many times the distance-IoU loss (Zheng et al.
+    2020; ``torchvision.ops.distance_box_iou_loss``) of each positive's decoded
+    box against its target box to the box loss: 1 - IoU plus the squared
+    distance of the centres over the enclosing box's squared diagonal. The
+    smooth-L1 of the codes weighs each coordinate apart; this weighs the overlap
+    that evaluation counts, which for a person 6 px wide turns on a pixel."""
     from torchvision.models.detection.image_list import ImageList
+    from torchvision.ops import distance_box_iou_loss
 
     from .anchors import box_iou
 
@@ -342,7 +354,12 @@ def ssd_losses(model, x: torch.Tensor, targets: list[dict], match_topk: int = 1,
         gt_idx = matched[fg]
         num_foreground += gt_idx.numel()
         target_reg = model.box_coder.encode_single(t["boxes"][gt_idx], a[fg])
-        bbox_loss.append(nn.functional.smooth_l1_loss(reg[fg], target_reg, reduction="sum"))
+        box_sum = nn.functional.smooth_l1_loss(reg[fg], target_reg, reduction="sum")
+        if diou_weight > 0 and gt_idx.numel():
+            decoded = model.box_coder.decode_single(reg[fg], a[fg])
+            box_sum = box_sum + diou_weight * distance_box_iou_loss(
+                decoded, t["boxes"][gt_idx], reduction="sum")
+        bbox_loss.append(box_sum)
         cls_t = torch.zeros(a.size(0), dtype=torch.int64, device=a.device)
         cls_t[fg] = t["labels"][gt_idx]
         cls_targets.append(cls_t)
@@ -502,7 +519,7 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
             targets = [crowd_target(b, len(k), images.targets[i], cfg.crowd, f)
                        for i, b, k, f in zip(idx, boxes, kept, inside, strict=True)]
             loss_dict = ssd_losses(model, x, targets, cfg.match_topk, cfg.cls_loss,
-                                   cfg.focal_gamma)
+                                   cfg.focal_gamma, cfg.diou_weight)
             loss = loss_dict["bbox_regression"] + loss_dict["classification"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -609,6 +626,7 @@ def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
                                         "ece_before", "ece_after", "ece_after_in_sample",
                                         "ece_after_method", "calibration", "train_config",
                                         "recalibrated_by")}
+    sidecar["box_voting_iou"] = model_cfg.box_voting_iou  # what the metrics were measured with
     write_text_atomic(out.with_suffix(".json"), json.dumps(sidecar, indent=2, default=str))
     return sidecar
 
@@ -694,6 +712,9 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--near-m", type=float, default=30.0, metavar="M",
                         help="the distance --near-weight counts as near (default 30, issue "
                              "5's accuracy range)")
+    parser.add_argument("--diou-weight", type=float, default=0.0, metavar="W",
+                        help="add W times the distance-IoU loss of the decoded positive "
+                             "boxes to the smooth-L1 box loss (default 0: SSD's box loss)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit; never "
@@ -716,7 +737,8 @@ def setup(parser: argparse.ArgumentParser):
             "extra_width": args.extra_width, "match_topk": args.match_topk,
             "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale,
             "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma,
-            "near_weight": args.near_weight, "near_m": args.near_m},
+            "near_weight": args.near_weight, "near_m": args.near_m,
+            "diou_weight": args.diou_weight},
             "command line")
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")

@@ -135,6 +135,12 @@ def test_target_hint_picks_the_detection_where_the_target_projects():
     # a hint with nothing near it: the target is not seen
     far_hint = ActiveConfig(target_hint_ned_m=(20.0, -12.0, -0.75))
     assert ActivePerception(None, None, None, None, far_hint).select(pf, [near]) == (0.0, None)
+    # scored 0 (an isotonic calibration maps the lowest raw scores there): not seen,
+    # or a flown episode would start at 0 (Episode refuses it)
+    ap = ActivePerception(None, None, None, None, ActiveConfig(target_hint_ned_m=hint))
+    zero = Detection("car", 0.0, near.box_xyxy)
+    assert ap.select(pf, [zero]) == (0.0, None)
+    assert ap.select(pf, [zero, elsewhere]) == (0.0, None)
 
 
 @pytest.mark.parametrize("pitch_deg", [90.0, 75.0, 60.0, 45.0, 20.0, 0.0])

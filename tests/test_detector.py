@@ -79,7 +79,7 @@ def test_frozen_ssd_gives_torchvision_ssd_detections(top_down):
     """detect() runs FrozenSSD (BatchNorm folded, channels-last, candidates-only
     decoding): the boxes, scores and labels must be SSD.forward's in eval mode."""
     torch.manual_seed(0)
-    config = replace(TINY, top_down=top_down)
+    config = replace(TINY, top_down=top_down, box_voting_iou=None)
     model = build_model(config)
     for m in model.modules():  # BatchNorm with non-trivial statistics to fold
         if isinstance(m, torch.nn.BatchNorm2d):
@@ -104,6 +104,46 @@ def test_frozen_ssd_gives_torchvision_ssd_detections(top_down):
     model.head.classification_head.module_list[0].bias.data += 5.0  # a copy was frozen
     np.testing.assert_allclose([d.score for d in det.detect(frames[0])],
                                [d.score for d in got[0]], atol=1e-5)
+
+
+def test_vote_boxes_is_the_score_weighted_mean_of_overlapping_candidates():
+    from perception.ssd_infer import vote_boxes
+
+    boxes = torch.tensor([[10.0, 10, 20, 30], [12, 10, 22, 30], [10, 15, 20, 35],
+                          [100, 100, 110, 120], [11, 10, 21, 30]])
+    scores = torch.tensor([0.9, 0.3, 0.6, 0.8, 0.5])
+    labels = torch.tensor([1, 1, 1, 1, 2])
+    keep = torch.tensor([0, 3])
+    got = vote_boxes(boxes[keep], labels[keep], boxes, scores, labels, 0.5)
+    # box 0 meets 1 (IoU 0.67) and 2 (0.6); 4 overlaps it but is another class;
+    # box 3 meets nothing but itself
+    want0 = (0.9 * boxes[0] + 0.3 * boxes[1] + 0.6 * boxes[2]) / 1.8
+    torch.testing.assert_close(got, torch.stack([want0, boxes[3]]))
+    # at IoU 0.65 box 2 (0.6) is out
+    got = vote_boxes(boxes[:1], labels[:1], boxes, scores, labels, 0.65)
+    torch.testing.assert_close(got[0], (0.9 * boxes[0] + 0.3 * boxes[1]) / 1.2)
+
+
+def test_box_voting_moves_boxes_only():
+    torch.manual_seed(0)
+    model = build_model(TINY).eval()
+    voted = SSDVGGDetector(model=model, config=TINY, calibrate=False)
+    assert voted.config.box_voting_iou == 0.5  # the default
+    plain = SSDVGGDetector(model=model, config=replace(TINY, box_voting_iou=None),
+                           calibrate=False)
+    image = np.random.default_rng(1).integers(0, 256, (240, 420, 3), dtype=np.uint8)
+    a, b = voted.detect(image), plain.detect(image)
+    assert len(a) == len(b) >= 10
+    assert [d.label for d in a] == [d.label for d in b]
+    assert [d.score for d in a] == [d.score for d in b]
+    moved = [np.abs(np.subtract(da.box_xyxy, db.box_xyxy)).max()
+             for da, db in zip(a, b, strict=True)]
+    assert max(moved) > 0.5  # an untrained net's candidates crowd: voting moves some
+    for d in a:
+        x1, y1, x2, y2 = d.box_xyxy
+        assert 0 <= x1 < x2 <= 420 and 0 <= y1 < y2 <= 240
+    with pytest.raises(ValueError, match="box_voting_iou"):
+        SSDVGGDetector(model=model, config=replace(TINY, box_voting_iou=1.5))
 
 
 def test_ground_truth_confidence_rule():
@@ -257,6 +297,51 @@ def test_ssd_losses_are_torchvisions_training_losses(top_down):
         torch.testing.assert_close(g, h, rtol=1e-3, atol=1e-4)  # conv order: NHWC vs NCHW
     more = ssd_losses(model, x, targets, match_topk=4)  # more positives, another loss
     assert more["bbox_regression"].item() != pytest.approx(ours["bbox_regression"].item())
+
+
+def test_diou_term_is_the_positives_distance_iou_loss():
+    import random
+
+    from torchvision.models.detection.image_list import ImageList
+
+    from perception.anchors import box_iou
+    from perception.train_detector import TrainConfig, augment_batch, match_anchors, ssd_losses
+
+    torch.manual_seed(0)
+    model = build_model(TINY).train()
+    images, boxes, labels = _batch()
+    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
+    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
+    targets = [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+    plain = ssd_losses(model, x, targets, 4)
+    with_diou = ssd_losses(model, x, targets, 4, diou_weight=2.0)
+    torch.testing.assert_close(with_diou["classification"], plain["classification"])
+    # by hand: 1 - IoU + (centre distance / enclosing diagonal)^2 of each positive's
+    # decoded box against its box, summed, over the number of positives
+    with torch.no_grad():
+        feats = list(model.backbone(x).values())
+        reg = model.head(feats)["bbox_regression"]
+        anchors = model.anchor_generator(ImageList(x, [tuple(x.shape[-2:])] * len(x)), feats)
+    total, n = 0.0, 0
+    for t, r, a in zip(targets, reg, anchors, strict=True):
+        if t["boxes"].numel() == 0:
+            continue
+        matched = match_anchors(box_iou(t["boxes"], a), 4)
+        fg = torch.where(matched >= 0)[0]
+        p = model.box_coder.decode_single(r[fg], a[fg]).double()
+        g = t["boxes"][matched[fg]].double()
+        inter = ((torch.minimum(p[:, 2:], g[:, 2:]) - torch.maximum(p[:, :2], g[:, :2]))
+                 .clamp(min=0).prod(1))
+        union = (p[:, 2:] - p[:, :2]).prod(1) + (g[:, 2:] - g[:, :2]).prod(1) - inter
+        centre = ((p[:, :2] + p[:, 2:]) / 2 - (g[:, :2] + g[:, 2:]) / 2).pow(2).sum(1)
+        diag = (torch.maximum(p[:, 2:], g[:, 2:]) - torch.minimum(p[:, :2], g[:, :2])).pow(2).sum(1)
+        total += float((1 - inter / union + centre / diag).sum())
+        n += fg.numel()
+    assert n > 0
+    extra = (with_diou["bbox_regression"] - plain["bbox_regression"]).item()
+    assert extra == pytest.approx(2.0 * total / n, rel=1e-4)
+    with_diou["bbox_regression"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
 def test_focal_loss_is_every_anchors_cross_entropy_down_weighted():
