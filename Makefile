@@ -37,7 +37,8 @@ bench: $(STAMP)
 # --extra-width 96), every decoded training image kept in memory (--cache-mb
 # 8000: 6.8 GB). Shipped since 18 Dec 19:00: 0.860 within 30 m on its val
 # worlds, 0.832 on the evaluation worlds (the thirty-two worlds' detector, 10
-# epochs over the same number of steps: 0.864, 0.800). 60.3 min on 2 cores
+# epochs over the same number of steps: 0.864, 0.800); with box voting after
+# NMS (the default since 20 Dec, in the checkpoint's config) 0.870 and 0.840. 60.3 min on 2 cores
 # (18 Dec 17:10-18:10, 602-770 s an epoch) (models/README.md, "A hundred and
 # twenty-eight worlds, five epochs").
 # `--config configs/detection/train_dr32.yaml --epochs 10` trains the detector

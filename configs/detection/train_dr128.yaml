@@ -8,7 +8,9 @@
 # shipped detector's dataset since 18 Dec ~19:00: level on the val split
 # (0.860 within 30 m, 0.864 before), 0.832 on the evaluation worlds (0.800),
 # persons 0.830 on training worlds against 0.824 on twelve unseen ones: the
-# gap gone (models/README.md, "A hundred and twenty-eight worlds").
+# gap gone (models/README.md, "A hundred and twenty-eight worlds"). With box
+# voting after NMS (since 20 Dec): 0.870 on the val split, 0.840 on the
+# evaluation worlds (models/README.md, "Box voting").
 #   vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
 world: train_dr
 train_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
