@@ -44,6 +44,8 @@ from torchvision.models.detection.image_list import ImageList
 from torchvision.models.detection.ssd import SSD
 from torchvision.ops import boxes as box_ops
 
+from .anchors import box_iou
+
 
 def fold_batchnorm(module: nn.Module) -> nn.Module:
     """In place: every ``Conv2d`` directly followed by a ``BatchNorm2d`` in a
@@ -126,7 +128,7 @@ class FrozenSSD(nn.Module):
             boxes_k = vote_boxes(boxes_k, labels_t[keep], boxes_t, scores_t, labels_t,
                                  self.box_voting_iou)
             # a mean of clipped boxes is inside the image but for float rounding
-            # (420.00003 on an untrained net's candidates): clip again
+            # (an untrained net's voted box ended a hair past 420 px): clip again
             boxes_k = box_ops.clip_boxes_to_image(boxes_k, self.image_hw)
         return {"boxes": boxes_k, "scores": scores_t[keep], "labels": labels_t[keep]}
 
@@ -139,8 +141,6 @@ def vote_boxes(kept: torch.Tensor, kept_labels: torch.Tensor, boxes: torch.Tenso
     # on coordinate columns: torchvision's box_iou builds [K, N, 2] tensors that
     # PyTorch splits across threads, which for a few hundred boxes costs more
     # than it saves (29 ms against 0.1 ms beside another busy process)
-    from .anchors import box_iou
-
     near = (box_iou(kept, boxes) >= iou) & (kept_labels[:, None] == labels[None, :])
     weight = torch.where(near, scores[None, :], torch.zeros((), dtype=scores.dtype))
     return (weight @ boxes) / weight.sum(1, keepdim=True)

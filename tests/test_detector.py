@@ -211,6 +211,20 @@ def _batch(n=4, seed=0):
     return images, boxes, labels
 
 
+def _augmented(config=TINY):
+    """A tiny model in training mode and an augmented ``_batch`` with its targets."""
+    import random
+
+    from perception.train_detector import TrainConfig, augment_batch
+
+    torch.manual_seed(0)
+    model = build_model(config).train()
+    images, boxes, labels = _batch()
+    mean, std = torch.tensor(config.image_mean), torch.tensor(config.image_std)
+    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
+    return model, x, [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+
+
 def test_augment_batch_is_the_per_image_jitter_in_channels_last():
     import random
 
@@ -300,19 +314,12 @@ def test_ssd_losses_are_torchvisions_training_losses(top_down):
 
 
 def test_diou_term_is_the_positives_distance_iou_loss():
-    import random
-
     from torchvision.models.detection.image_list import ImageList
 
     from perception.anchors import box_iou
-    from perception.train_detector import TrainConfig, augment_batch, match_anchors, ssd_losses
+    from perception.train_detector import match_anchors, ssd_losses
 
-    torch.manual_seed(0)
-    model = build_model(TINY).train()
-    images, boxes, labels = _batch()
-    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
-    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
-    targets = [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+    model, x, targets = _augmented()
     plain = ssd_losses(model, x, targets, 4)
     with_diou = ssd_losses(model, x, targets, 4, diou_weight=2.0)
     torch.testing.assert_close(with_diou["classification"], plain["classification"])
@@ -345,21 +352,9 @@ def test_diou_term_is_the_positives_distance_iou_loss():
 
 
 def test_focal_loss_is_every_anchors_cross_entropy_down_weighted():
-    import random
+    from perception.train_detector import background_prior, ssd_losses
 
-    from perception.train_detector import (
-        TrainConfig,
-        augment_batch,
-        background_prior,
-        ssd_losses,
-    )
-
-    torch.manual_seed(0)
-    model = build_model(TINY).train()
-    images, boxes, labels = _batch()
-    mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
-    x, b = augment_batch(images, boxes, random.Random(0), TrainConfig(data="unused"), mean, std)
-    targets = [{"boxes": bb, "labels": lab} for bb, lab in zip(b, labels, strict=True)]
+    model, x, targets = _augmented()
     mined = ssd_losses(model, x, targets, 4)
     # gamma 0 is plain cross-entropy over every anchor: mining that keeps every
     # negative, where each image has a box (mining takes none from an empty image)
