@@ -59,7 +59,7 @@ class SSDVGGConfig:
     topk_candidates: int = 200
     # after NMS, each box is the score-weighted mean of its class's candidates
     # that overlap it at this IoU (perception.ssd_infer.vote_boxes); None: off,
-    # torchvision's SSD boxes exactly
+    # torchvision's SSD boxes exactly, and in checkpoints made before it
     box_voting_iou: float | None = 0.5
     # ImageNet-style normalisation; the values are ours, no pretrained weights
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
@@ -69,6 +69,9 @@ class SSDVGGConfig:
     @classmethod
     def from_dict(cls, d: dict) -> SSDVGGConfig:
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        # a checkpoint saved before box voting was calibrated on NMS's own boxes:
+        # it keeps them (voting moves boxes, so a score is right more often)
+        known.setdefault("box_voting_iou", None)
         for k in ("classes", "image_hw", "widths", "scales", "image_mean", "image_std"):
             if k in known:
                 known[k] = tuple(known[k])

@@ -144,6 +144,12 @@ def test_box_voting_moves_boxes_only():
         assert 0 <= x1 < x2 <= 420 and 0 <= y1 < y2 <= 240
     with pytest.raises(ValueError, match="box_voting_iou"):
         SSDVGGDetector(model=model, config=replace(TINY, box_voting_iou=1.5))
+    # a checkpoint's config from before voting (calibrated without it) keeps it off
+    from dataclasses import asdict
+
+    old = {k: v for k, v in asdict(TINY).items() if k != "box_voting_iou"}
+    assert SSDVGGConfig.from_dict(old).box_voting_iou is None
+    assert SSDVGGConfig.from_dict(asdict(TINY)).box_voting_iou == 0.5
 
 
 def test_ground_truth_confidence_rule():
