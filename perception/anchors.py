@@ -30,6 +30,9 @@ AnchorSet = tuple[tuple[tuple[float, float], ...], ...]
 # a candidate's size is mult × the map's stride (√(w·h) in pixels), its pixel
 # aspect ratio w/h one of RATIOS: 0.3 is a person seen level, 3.4 a car side-on
 SIZE_MULTS = (0.6, 0.85, 1.2, 1.7, 2.4)
+# a stride-4 map (FPN's P2: anchors there are 8x its stride) may also hold the
+# sizes of the stride-8 map's smallest anchors, at twice the positions
+FINE_SIZE_MULTS = SIZE_MULTS + (3.4, 4.8)
 RATIOS = (0.3, 0.42, 0.6, 0.85, 1.2, 1.7, 2.4, 3.4)
 
 
@@ -91,16 +94,30 @@ def positives(boxes: np.ndarray, anchors: torch.Tensor, iou: float = 0.5,
 
 
 def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
-                image_hw: tuple[int, int], n_anchors: int = 26, cap: int = 2) -> AnchorSet:
+                image_hw: tuple[int, int], n_anchors: int = 26, cap: int = 2,
+                keep: AnchorSet | None = None) -> AnchorSet:
     """Greedy anchor set for ``boxes`` (xyxy pixels): every feature map gets at
     least one anchor (SSD's head wants one per map), the rest go wherever they
-    add the most boxes with ``cap`` positives. Deterministic."""
+    add the most boxes with ``cap`` positives. Deterministic.
+
+    With ``keep`` (per map, anchors already trained) those stay as they are,
+    in their order, counted as chosen; ``n_anchors`` counts them too, and the
+    new ones go only on the maps ``keep`` leaves empty: a trained detector
+    grows a map without its other heads changing shape."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     if len(boxes) == 0:
         raise ValueError("fit_anchors: no boxes to fit")
     n_maps = len(grid_hw)
     if n_anchors < n_maps:
         raise ValueError(f"fit_anchors: {n_anchors} anchors for {n_maps} feature maps")
+    if keep is not None:
+        if len(keep) != n_maps:
+            raise ValueError(f"fit_anchors: keep has {len(keep)} maps, the grid {n_maps}")
+        free = [k for k in range(n_maps) if not keep[k]]
+        n_kept = sum(len(m) for m in keep)
+        if not free or n_anchors - n_kept < len(free):
+            raise ValueError(f"fit_anchors: {n_anchors} anchors, {n_kept} kept: "
+                             f"nothing left for the {len(free)} empty maps")
     h_img, w_img = image_hw
     strides = [w_img / gw for _, gw in grid_hw]
     # IoU is at most the smaller area over the larger, so a shape can only reach
@@ -108,7 +125,9 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
     area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     cands, counts = [], []
     for k, stride in enumerate(strides):
-        for mult in SIZE_MULTS:
+        if keep is not None and k not in free:
+            continue  # a kept map takes no new anchors
+        for mult in FINE_SIZE_MULTS if stride <= 4.5 else SIZE_MULTS:
             for r in RATIOS:
                 s = mult * stride
                 w, h = s * math.sqrt(r), s / math.sqrt(r)
@@ -125,6 +144,16 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
     maps = np.array([k for k, _ in cands])
     have = np.zeros(len(boxes), np.int64)
     chosen: list[int] = []
+    per_map: list[list[tuple[float, float]]] = [[] for _ in range(n_maps)]
+    if keep is not None:
+        kept_anchors = grid_anchors(keep, grid_hw, image_hw)
+        have[:] = positives(boxes, kept_anchors)[0] if len(kept_anchors) else 0
+        per_map = [list(m) for m in keep]
+        allowed_maps = np.isin(maps, free)
+        n_new = n_anchors - n_kept
+    else:
+        allowed_maps = np.ones(len(cands), bool)
+        n_new = n_anchors
 
     def pick(allowed: np.ndarray) -> None:
         gain = (np.minimum(have[None] + counts_arr, cap) - np.minimum(have, cap)[None]).sum(1)
@@ -134,15 +163,16 @@ def fit_anchors(boxes: np.ndarray, grid_hw: Sequence[tuple[int, int]],
         chosen.append(j)
         have[:] += counts_arr[j]
 
-    for k in range(n_maps):
+    empty = [k for k in range(n_maps) if not per_map[k]]
+    for k in empty:
         pick(maps == k)
-    for _ in range(n_anchors - n_maps):
-        pick(np.ones(len(cands), bool))
-    per_map: list[list[tuple[float, float]]] = [[] for _ in range(n_maps)]
+    for _ in range(n_new - len(empty)):
+        pick(allowed_maps)
     for j in chosen:
         k, wh = cands[j]
         per_map[k].append(wh)
-    return tuple(tuple(sorted(p, key=lambda wh: wh[0] * wh[1])) for p in per_map)
+    return tuple(tuple(keep[k]) if keep is not None and keep[k] else  # their order is the head's
+                 tuple(sorted(p, key=lambda wh: wh[0] * wh[1])) for k, p in enumerate(per_map))
 
 
 def coverage_report(boxes: np.ndarray, anchors: torch.Tensor) -> dict:

@@ -12,7 +12,9 @@ torchvision's; ``detect`` runs the trained network through
 Feature maps (for 240×420 input): stride 8 (30×53), 16 (15×27), 32 (8×14),
 64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall). With
 ``top_down`` (the shipped detector's) the stride-16 features are upsampled and
-added into the stride-8 map, as in FPN.
+added into the stride-8 map, as in FPN. With ``fine_width`` a sixth map follows
+them: stride 4 (60×105), the stem's features with the stride-8 map's upsampled
+into them (FPN's P2), for the smallest anchors.
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ class SSDVGGConfig:
     # top-down: the stride-16 features, upsampled, added into the stride-8 map
     # (as in FPN) before a 3×3 convolution; False in checkpoints made before it
     top_down: bool = False
+    # channels of a stride-4 map appended after the five (VGGBackbone); 0: none,
+    # as in checkpoints made before it
+    fine_width: int = 0
     scales: tuple[float, ...] = (0.035, 0.08, 0.16, 0.32, 0.6, 0.9)
     aspect_ratios: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3), (2, 3), (2,), (2,))
     # per feature map, anchors as (w, h) in pixels (perception.anchors); when
@@ -91,10 +96,13 @@ def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> list[nn.Mo
 class VGGBackbone(nn.Module):
     """VGG-style feature extractor with SSD's conv6/7 and auxiliary layers.
 
-    ``forward(x: Tensor[N, 3, H, W]) -> OrderedDict`` of five feature maps.
+    ``forward(x: Tensor[N, 3, H, W]) -> OrderedDict`` of five feature maps, or
+    six with ``fine_width``: the stride-4 one last, so that the five keep their
+    places (and a trained five-map detector's weights theirs).
     """
 
-    def __init__(self, widths: Sequence[int], extra_width: int, top_down: bool = False):
+    def __init__(self, widths: Sequence[int], extra_width: int, top_down: bool = False,
+                 fine_width: int = 0):
         super().__init__()
         self.channels_last = False
         w1, w2, w3, w4, w5 = widths
@@ -123,12 +131,22 @@ class VGGBackbone(nn.Module):
         self.lateral = (nn.Sequential(nn.Conv2d(w5, w3, 1, bias=False), nn.BatchNorm2d(w3))
                         if top_down else None)
         self.smooth = nn.Sequential(*_conv(w3, w3)) if top_down else None
+        # the stride-4 map: the stem's features (two convolutions deep) plus the
+        # finished stride-8 map's, upsampled. A person 6 px wide spans 1.5 of its
+        # cells against 0.75 of the stride-8 map's, where the box edges of the
+        # smallest targets were a pixel off (models/README.md)
+        f = fine_width
+        self.fine_in = (nn.Sequential(nn.Conv2d(w1, f, 1, bias=False), nn.BatchNorm2d(f))
+                        if f else None)
+        self.fine_lateral = (nn.Sequential(nn.Conv2d(w3, f, 1, bias=False), nn.BatchNorm2d(f))
+                             if f else None)
+        self.fine_smooth = nn.Sequential(*_conv(f, f)) if f else None
 
     def forward(self, x: torch.Tensor) -> OrderedDict:
         if self.channels_last:  # training sets it: oneDNN's fast path on a CPU
             x = x.contiguous(memory_format=torch.channels_last)
-        x = self.block1(x)
-        f8 = self.block2(x)
+        f4 = self.block1(x)
+        f8 = self.block2(f4)
         x = self.conv67(self.block3(f8))
         if self.lateral is not None:
             up = nn.functional.interpolate(self.lateral(x), size=f8.shape[-2:], mode="nearest")
@@ -137,6 +155,10 @@ class VGGBackbone(nn.Module):
         for i, layer in enumerate(self.extras):
             x = layer(x)
             out[str(i + 2)] = x
+        if self.fine_smooth is not None:
+            up = nn.functional.interpolate(self.fine_lateral(f8), size=f4.shape[-2:],
+                                           mode="nearest")
+            out[str(len(out))] = self.fine_smooth(self.fine_in(f4) + up)
         return out
 
 
@@ -185,11 +207,20 @@ class FixedSizeTransform(GeneralizedRCNNTransform):
         return super().resize(image, target)
 
 
+def n_feature_maps(config: SSDVGGConfig) -> int:
+    """Five (strides 8 to 128), or six with the stride-4 map of ``fine_width``."""
+    return 6 if config.fine_width else 5
+
+
 def build_model(config: SSDVGGConfig) -> SSD:
-    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down)
+    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down,
+                           config.fine_width)
     wh = config.anchor_wh_px
-    if wh is not None and len(wh) != 5:
-        raise ValueError(f"anchor_wh_px: {len(wh)} feature maps, the backbone has 5")
+    n_maps = n_feature_maps(config)
+    if wh is not None and len(wh) != n_maps:
+        raise ValueError(f"anchor_wh_px: {len(wh)} feature maps, the backbone has {n_maps}")
+    if wh is None and config.fine_width:
+        raise ValueError("fine_width: the stride-4 map needs pixel anchors (anchor_wh_px)")
     if wh is not None and any(not m for m in wh):
         raise ValueError("anchor_wh_px: every feature map needs at least one anchor")
     anchors = CachedDefaultBoxGenerator([list(a) for a in config.aspect_ratios],
@@ -197,7 +228,7 @@ def build_model(config: SSDVGGConfig) -> SSD:
                                         image_hw=tuple(config.image_hw))
     w = config.widths
     e = config.extra_width
-    in_channels = [w[2], w[4], e, e, e]
+    in_channels = [w[2], w[4], e, e, e] + ([config.fine_width] if config.fine_width else [])
     head = SSDHead(in_channels, anchors.num_anchors_per_location(), len(config.classes) + 1)
     model = SSD(backbone, anchors, tuple(config.image_hw), len(config.classes) + 1,
                 image_mean=list(config.image_mean), image_std=list(config.image_std),
@@ -211,8 +242,9 @@ def build_model(config: SSDVGGConfig) -> SSD:
 
 
 def feature_grid_hw(config: SSDVGGConfig) -> list[tuple[int, int]]:
-    """The five feature maps' (rows, cols) at the configured input size."""
-    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down).eval()
+    """The feature maps' (rows, cols) at the configured input size."""
+    backbone = VGGBackbone(config.widths, config.extra_width, config.top_down,
+                           config.fine_width).eval()
     with torch.no_grad():
         feats = backbone(torch.zeros(1, 3, *config.image_hw))
     return [tuple(f.shape[-2:]) for f in feats.values()]

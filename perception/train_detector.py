@@ -63,6 +63,9 @@ class TrainConfig(StrictModel):
     extra_width: int = Field(64, ge=2, multiple_of=2,
                              description="the auxiliary layers' width (their 1x1 convs take half)")
     top_down: bool = Field(True, description="FPN-style top-down path into the stride-8 map")
+    fine_width: int = Field(0, ge=0, le=128, description=(
+        "channels of a stride-4 map for the smallest anchors (0: none); with init, a "
+        "five-map checkpoint grows it, its anchors fitted beside the kept ones"))
     flip: bool = True
     photometric: float = Field(0.3, ge=0, le=1, description="jitter strength")
     calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
@@ -447,24 +450,45 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
     train_set = CocoDetectionDataset(cfg.data, "train")
     val_set = CocoDetectionDataset(cfg.data, "val")
     model_cfg = SSDVGGConfig(classes=train_set.classes, widths=tuple(cfg.widths),
-                             extra_width=cfg.extra_width, top_down=cfg.top_down)
+                             extra_width=cfg.extra_width, top_down=cfg.top_down,
+                             fine_width=cfg.fine_width)
     init_model = None
+    grow = False
     if cfg.init:
         from .ssd_vgg import load_checkpoint
 
         init_model, init_cfg, _ = load_checkpoint(cfg.init)
+        grow = init_cfg.fine_width == 0 and cfg.fine_width > 0
         if (init_cfg.classes, init_cfg.widths, init_cfg.top_down) != (
-                model_cfg.classes, model_cfg.widths, model_cfg.top_down):
-            raise ValueError(f"{cfg.init}: classes/widths/top_down differ from this training "
-                             "config")
-        model_cfg = init_cfg  # a warm start keeps the architecture, anchors included
+                model_cfg.classes, model_cfg.widths, model_cfg.top_down) or (
+                init_cfg.fine_width != cfg.fine_width and not grow):
+            raise ValueError(f"{cfg.init}: classes/widths/top_down/fine_width differ from this "
+                             "training config")
+        # a warm start keeps the architecture, anchors included; growing a
+        # stride-4 map fits its anchors beside the kept ones
+        model_cfg = init_cfg
+        if grow:
+            if init_cfg.anchor_wh_px is None:
+                raise ValueError(f"{cfg.init}: growing a stride-4 map needs pixel anchors")
+            kept = sum(len(m) for m in init_cfg.anchor_wh_px)
+            if cfg.n_anchors <= kept:
+                raise ValueError(f"--n-anchors {cfg.n_anchors}: {cfg.init} has {kept} "
+                                 "anchors already; the stride-4 map needs more")
+            model_cfg = replace(init_cfg, fine_width=cfg.fine_width)
+            model_cfg = replace(model_cfg, anchor_wh_px=fitted_anchors(
+                train_set, model_cfg, cfg.n_anchors, keep=(*init_cfg.anchor_wh_px, ())))
     elif cfg.anchors == "fit":
         model_cfg = replace(model_cfg, anchor_wh_px=fitted_anchors(train_set, model_cfg,
                                                                    cfg.n_anchors))
     torch.manual_seed(cfg.seed)
     model = build_model(model_cfg)
     if init_model is not None:
-        model.load_state_dict(init_model.state_dict())
+        missing, unexpected = model.load_state_dict(init_model.state_dict(), strict=not grow)
+        new = [k for k in missing if "fine_" not in k and not k.startswith(
+            ("head.classification_head.module_list.5.", "head.regression_head.module_list.5."))]
+        if new or unexpected:  # growing adds the stride-4 map and its heads, nothing else
+            raise ValueError(f"{cfg.init}: grown model differs beyond the stride-4 map "
+                             f"({(new + unexpected)[:3]})")
     elif cfg.cls_loss == "focal":
         background_prior(model)
     # channels-last: a training step takes ~380 ms against ~490 ms in NCHW (batch 16,
@@ -559,14 +583,15 @@ def train_boxes(dataset: CocoDetectionDataset) -> np.ndarray:
     return b
 
 
-def fitted_anchors(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig, n_anchors: int):
+def fitted_anchors(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig, n_anchors: int,
+                   keep=None):
     from .anchors import fit_anchors
     from .ssd_vgg import feature_grid_hw
 
     t0 = time.perf_counter()
     boxes = train_boxes(dataset)
     wh = fit_anchors(boxes, feature_grid_hw(model_cfg), tuple(model_cfg.image_hw),
-                     n_anchors=n_anchors)
+                     n_anchors=n_anchors, keep=keep)
     print(f"anchors fitted to {len(boxes)} train boxes in "
           f"{time.perf_counter() - t0:.0f} s: {[len(m) for m in wh]} per map", file=sys.stderr)
     return wh
@@ -584,7 +609,7 @@ def anchor_summary(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig) -> di
            else None,
            "train_coverage": coverage_report(boxes, model_anchors(model_cfg))}
     if model_cfg.anchor_wh_px:
-        default = replace(model_cfg, anchor_wh_px=None)
+        default = replace(model_cfg, anchor_wh_px=None, fine_width=0)  # SSD's five maps
         out["train_coverage_torchvision"] = coverage_report(boxes, model_anchors(default))
     return out
 
@@ -672,10 +697,15 @@ def setup(parser: argparse.ArgumentParser):
                         help="fit: anchors in pixels fitted to the train boxes (default); "
                              "torchvision: SSD's scales x aspect ratios, relative to W and H")
     parser.add_argument("--n-anchors", type=int, default=26,
-                        help="anchors per location summed over the five maps (default 26)")
+                        help="anchors per location summed over the maps (default 26)")
     parser.add_argument("--top-down", action=argparse.BooleanOptionalAction, default=True,
                         help="FPN-style path from the stride-16 map into the stride-8 one "
                              "(default: on; --no-top-down for the detector shipped until 17 Dec)")
+    parser.add_argument("--fine-width", type=int, default=0, metavar="C",
+                        help="add a stride-4 feature map of C channels (FPN's P2: the stem's "
+                             "features plus the stride-8 map's) for the smallest anchors; "
+                             "with --init, a five-map checkpoint grows it, --n-anchors then "
+                             "counting the kept anchors too (default 0: none)")
     parser.add_argument("--widths", type=int, nargs=5, default=[16, 24, 32, 48, 64],
                         metavar="W", help="channels of the stem, the stride-4 block, the "
                         "stride-8 map, the stride-16 block and conv6/7 (default 16 24 32 48 64)")
@@ -734,6 +764,7 @@ def setup(parser: argparse.ArgumentParser):
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
             "calibration": args.calibration, "anchors": args.anchors,
             "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
+            "fine_width": args.fine_width,
             "extra_width": args.extra_width, "match_topk": args.match_topk,
             "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale,
             "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma,

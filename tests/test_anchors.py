@@ -112,6 +112,32 @@ def test_fit_anchors_bad_input():
         fit_anchors(tall_boxes(10), grid, HW, n_anchors=3)
 
 
+def test_fit_anchors_keeps_trained_anchors_and_fills_only_the_empty_map():
+    """A five-map detector growing a stride-4 map: the five keep their anchors in
+    their order (the heads' output channels), the new ones all go on the sixth."""
+    fine = replace(TINY, fine_width=8)
+    grid = feature_grid_hw(fine)
+    assert grid == [(30, 53), (15, 27), (8, 14), (4, 7), (2, 4), (60, 105)]
+    boxes = tall_boxes(300, w=5.0, h=12.0)
+    kept = (((30.0, 20.0), (6.0, 16.0)), ((30.0, 20.0),), ((60.0, 40.0),), ((120.0, 80.0),),
+            ((300.0, 200.0),))  # not sorted by area: the order must survive
+    wh = fit_anchors(boxes, grid, HW, n_anchors=9, keep=(*kept, ()))
+    assert wh[:5] == kept and len(wh[5]) == 3
+    before = coverage_report(boxes, grid_anchors((*kept, ()), grid, HW))
+    after = coverage_report(boxes, grid_anchors(wh, grid, HW))
+    # at twice the stride-8 map's positions a 5 x 12 box finds a close anchor
+    assert after["mean_best_iou"] > before["mean_best_iou"] + 0.1
+    assert min(w * h for w, h in wh[5]) < 100
+    with pytest.raises(ValueError, match="nothing left"):
+        fit_anchors(boxes, grid, HW, n_anchors=6, keep=(*kept, ()))
+    with pytest.raises(ValueError, match="keep has 5 maps"):
+        fit_anchors(boxes, grid, HW, n_anchors=9, keep=kept)
+    with pytest.raises(ValueError, match="needs pixel anchors"):
+        build_model(fine)
+    with pytest.raises(ValueError, match="5 feature maps, the backbone has 6"):
+        build_model(replace(fine, anchor_wh_px=kept))
+
+
 def test_fitted_anchors_round_trip_and_bad_anchor_config(tmp_path):
     wh = fit_anchors(tall_boxes(50), feature_grid_hw(TINY), HW, n_anchors=7)
     cfg = replace(TINY, anchor_wh_px=wh)

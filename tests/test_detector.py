@@ -21,6 +21,11 @@ from perception.detection import Detection, DetectorError, ground_truth_confiden
 from perception.ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
 
 TINY = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
+PIXEL_ANCHORS = (((6.0, 16.0), (20.0, 10.0)), ((30.0, 20.0),), ((60.0, 40.0),),
+                 ((120.0, 80.0),), ((300.0, 200.0),))
+# with a stride-4 map after the five, as --fine-width builds it
+FINE = replace(TINY, top_down=True, fine_width=8,
+               anchor_wh_px=(*PIXEL_ANCHORS, ((4.0, 10.0), (12.0, 6.0))))
 
 
 def synthetic_dataset(root, n=12, seed=0):
@@ -74,12 +79,13 @@ def test_registry_and_bad_inputs():
     assert det.detect_batch([]) == []
 
 
-@pytest.mark.parametrize("top_down", [False, True])
-def test_frozen_ssd_gives_torchvision_ssd_detections(top_down):
+@pytest.mark.parametrize("base", [TINY, replace(TINY, top_down=True), FINE],
+                         ids=["plain", "top_down", "fine"])
+def test_frozen_ssd_gives_torchvision_ssd_detections(base):
     """detect() runs FrozenSSD (BatchNorm folded, channels-last, candidates-only
     decoding): the boxes, scores and labels must be SSD.forward's in eval mode."""
     torch.manual_seed(0)
-    config = replace(TINY, top_down=top_down, box_voting_iou=None)
+    config = replace(base, box_voting_iou=None)
     model = build_model(config)
     for m in model.modules():  # BatchNorm with non-trivial statistics to fold
         if isinstance(m, torch.nn.BatchNorm2d):
@@ -204,6 +210,36 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert str(data) in bench_detector(str(out), frames=3)["quality_source"]
 
 
+def test_warm_start_grows_a_stride4_map(tmp_path):
+    """--init with --fine-width: a five-map checkpoint keeps its weights and
+    anchors, and gains the stride-4 map, its anchors fitted beside the kept."""
+    from perception.ssd_vgg import load_checkpoint
+    from perception.train_detector import TrainConfig, train
+
+    data = synthetic_dataset(tmp_path / "data")
+    base_cfg = replace(TINY, anchor_wh_px=PIXEL_ANCHORS)
+    torch.manual_seed(0)
+    base = build_model(base_cfg)
+    init = save_checkpoint(tmp_path / "base.pt", base, base_cfg, {}, half=False)
+    cfg = TrainConfig(data=str(data), out=str(tmp_path / "grown.pt"), epochs=1, batch_size=3,
+                      lr=1e-4, widths=TINY.widths, extra_width=TINY.extra_width,
+                      top_down=False, init=str(init), fine_width=8, n_anchors=8,
+                      max_steps_per_epoch=1, calibration="none")
+    train(cfg, progress=False, command="test")
+    model, grown, _ = load_checkpoint(tmp_path / "grown.pt")
+    assert grown.fine_width == 8 and grown.anchor_wh_px[:5] == PIXEL_ANCHORS
+    assert len(grown.anchor_wh_px[5]) == 2
+    assert len(model.head.classification_head.module_list) == 6
+    # one Adam step at 1e-4 moves each weight by about 1e-4 (fp16 saving by
+    # 1e-3 of it): the five maps' weights are the checkpoint's, not a new draw
+    for name in ("block1.0.weight", "conv67.0.weight"):
+        a, b = model.backbone.state_dict()[name], base.backbone.state_dict()[name]
+        assert torch.allclose(a, b, atol=1e-3) and a.std() > 0.05
+    with pytest.raises(ValueError, match="needs more"):
+        train(cfg.model_copy(update={"n_anchors": 6, "out": str(tmp_path / "b.pt")}),
+              progress=False, command="test")
+
+
 def _batch(n=4, seed=0):
     """Random uint8 frames and boxes (the last image has none)."""
     rng = np.random.default_rng(seed)
@@ -293,14 +329,14 @@ def test_match_anchors_is_ssds_matcher_and_topk_gives_small_boxes_more():
     assert (got >= 0).sum() > (match_anchors(iou, 1) >= 0).sum()
 
 
-@pytest.mark.parametrize("top_down", [False, True])
-def test_ssd_losses_are_torchvisions_training_losses(top_down):
+@pytest.mark.parametrize("cfg", [TINY, replace(TINY, top_down=True), FINE],
+                         ids=["plain", "top_down", "fine"])
+def test_ssd_losses_are_torchvisions_training_losses(cfg):
     import random
 
     from perception.train_detector import TrainConfig, augment_batch, ssd_losses
 
     torch.manual_seed(0)
-    cfg = replace(TINY, top_down=top_down)
     model = build_model(cfg).train()
     images, boxes, labels = _batch()
     mean, std = torch.tensor(cfg.image_mean), torch.tensor(cfg.image_std)
@@ -597,18 +633,12 @@ def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
         SSDVGGDetector(checkpoint=tmp_path / "missing.pt")
 
 
-PIXEL_ANCHORS = (((6.0, 16.0), (20.0, 10.0)), ((30.0, 20.0),), ((60.0, 40.0),),
-                 ((120.0, 80.0),), ((300.0, 200.0),))
-
-
-@pytest.mark.parametrize("anchors", [None, PIXEL_ANCHORS], ids=["torchvision", "pixel"])
-def test_onnx_export_matches_pytorch(tmp_path, anchors):
-    from dataclasses import replace
-
+@pytest.mark.parametrize("cfg", [TINY, replace(TINY, anchor_wh_px=PIXEL_ANCHORS), FINE],
+                         ids=["torchvision", "pixel", "fine"])
+def test_onnx_export_matches_pytorch(tmp_path, cfg):
     from perception.onnx_detector import ONNXDetector, export_ssd_vgg
 
     torch.manual_seed(0)
-    cfg = replace(TINY, anchor_wh_px=anchors)
     model = build_model(cfg)
     ckpt = save_checkpoint(tmp_path / "m.pt", model, cfg, {}, half=False)
     onnx_path = export_ssd_vgg(ckpt, tmp_path / "m.onnx")
