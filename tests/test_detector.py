@@ -218,7 +218,7 @@ def test_warm_start_grows_a_stride4_map(tmp_path):
 
     data = synthetic_dataset(tmp_path / "data")
     base_cfg = replace(TINY, anchor_wh_px=PIXEL_ANCHORS)
-    torch.manual_seed(0)
+    torch.manual_seed(1)  # training builds its model from seed 0: another draw
     base = build_model(base_cfg)
     init = save_checkpoint(tmp_path / "base.pt", base, base_cfg, {}, half=False)
     cfg = TrainConfig(data=str(data), out=str(tmp_path / "grown.pt"), epochs=1, batch_size=3,
@@ -230,8 +230,8 @@ def test_warm_start_grows_a_stride4_map(tmp_path):
     assert grown.fine_width == 8 and grown.anchor_wh_px[:5] == PIXEL_ANCHORS
     assert len(grown.anchor_wh_px[5]) == 2
     assert len(model.head.classification_head.module_list) == 6
-    # one Adam step at 1e-4 moves each weight by about 1e-4 (fp16 saving by
-    # 1e-3 of it): the five maps' weights are the checkpoint's, not a new draw
+    # one Adam step at lr ≤ 1e-4 moves each weight by at most 1e-4 (fp16 saving
+    # by 1e-3 of it): the five maps' weights are the checkpoint's, not a new draw
     for name in ("block1.0.weight", "conv67.0.weight"):
         a, b = model.backbone.state_dict()[name], base.backbone.state_dict()[name]
         assert torch.allclose(a, b, atol=1e-3) and a.std() > 0.05
