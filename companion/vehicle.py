@@ -19,6 +19,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from flightsim.statustext import StatustextAssembler, statustext_chunks
+
 from .link import CommandDenied, CompanionError, Link, LinkTimeout, mavlink
 
 log = logging.getLogger(__name__)
@@ -276,6 +278,9 @@ class Vehicle:
         self._expected_modes: set[str] = set()
         self.override: str | None = None
         self.crash: str | None = None
+        self._crash_text_id = 0
+        self._long_texts = StatustextAssembler()
+        self._say_id = 0
         self.on_event: Callable[[str, dict], None] | None = None
         link.listeners.append(self._on_message)
 
@@ -328,12 +333,20 @@ class Vehicle:
                 tm.energy_consumed_j = m.energy_consumed * 100.0  # hJ
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-            tm.texts.append(text)
-            del tm.texts[:-100]
+            text_id = int(getattr(m, "id", 0) or 0)  # MAVLink 2: a chunk of a long text
+            # a crash stops the streaming at its first chunk: the rest may be late or lost
             if "collision" in text.lower() and self.crash is None:
                 self.streamer.stop()
                 self.crash = text
+                self._crash_text_id = text_id
                 self._event("crash", reason=text)
+            whole = self._long_texts.add(text_id, int(getattr(m, "chunk_seq", 0) or 0), text)
+            if whole is None:
+                return
+            tm.texts.append(whole)
+            del tm.texts[:-100]
+            if text_id and text_id == self._crash_text_id and self.crash is not None:
+                self.crash = whole  # the whole report: where it hit
 
     def _mode_changed(self, old: str, new: str) -> None:
         log.info("vehicle mode %s -> %s", old, new)
@@ -398,8 +411,11 @@ class Vehicle:
     # ------------------------------------------------------------ actions
 
     def say(self, text: str, severity: int = 6) -> None:
-        """STATUSTEXT from the companion (for the ground station; 50 chars)."""
-        self.link.send("statustext", severity, text.encode()[:50])
+        """STATUSTEXT from the companion, for the ground station (a long text in
+        MAVLink 2 chunks, :mod:`flightsim.statustext`)."""
+        self._say_id = self._say_id % 65535 + 1
+        for chunk, text_id, seq in statustext_chunks(text, self._say_id):
+            self.link.send("statustext", severity, chunk, text_id, seq)
 
     def set_mode(self, name: str) -> None:
         main, sub = MODE_MAIN_SUB[name]

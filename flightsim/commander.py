@@ -196,7 +196,7 @@ class Commander:
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (and log it)."""
-        self.messages.append((severity, text[:50]))
+        self.messages.append((severity, text))  # long ones go in chunks
         log.log(logging.WARNING if severity <= WARNING else logging.INFO, "%s", text)
 
     def _loss_us(self) -> int:
@@ -452,7 +452,7 @@ class Commander:
         """The world saw the vehicle hit something: a crash ends the flight."""
         self.collisions += 1
         self.crashed = True
-        self.say(CRITICAL, f"Collision: {text}"[:50])
+        self.say(CRITICAL, f"Collision: {text}")
         if self.armed:
             self._disarm("crash", CRITICAL)
 

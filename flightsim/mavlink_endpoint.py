@@ -47,6 +47,7 @@ from .mavlink_wire import (  # noqa: F401 - re-exported: the endpoint's public s
 from .offboard import global_int_setpoint, local_ned_setpoint
 from .params import ParamError
 from .px4_modes import FlightMode, mode_from_custom_mode, mode_from_main_sub
+from .statustext import statustext_chunks
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +105,7 @@ class MavlinkEndpoint(MissionProtocolMixin):
         self._transfer = None
         self._mission_link: Link = links[0] if links else None  # type: ignore[assignment]
         self._last_reject_text_us = -10**12
+        self._statustext_id = 0  # a long text's chunks share the next one
         self._last_mission_current: tuple | None = None
 
     # ------------------------------------------------------------ sending
@@ -156,7 +158,9 @@ class MavlinkEndpoint(MissionProtocolMixin):
         enc = self._encoder
         while c.messages:
             severity, text = c.messages.popleft()
-            self.broadcast(enc.statustext_encode(severity, text.encode()[:50]))
+            self._statustext_id = self._statustext_id % 65535 + 1
+            for chunk, text_id, seq in statustext_chunks(text, self._statustext_id):
+                self.broadcast(enc.statustext_encode(severity, chunk, text_id, seq))
         while c.mission_reached:
             self.broadcast(enc.mission_item_reached_encode(c.mission_reached.popleft()))
         key = (c.mission_current, len(c.mission_items), c.mission_finished, c.mode)

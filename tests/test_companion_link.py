@@ -14,6 +14,7 @@ from pymavlink import mavutil
 
 from companion.link import COMPANION_COMPID, CommandDenied, Link, LinkTimeout
 from companion.vehicle import PilotOverride, Vehicle, mode_name
+from flightsim.statustext import StatustextAssembler, statustext_chunks
 
 mavlink = mavutil.mavlink
 OFFBOARD = 6 << 16
@@ -312,12 +313,53 @@ def test_link_loss_is_noticed_and_recovered():
         ap.close()
 
 
-def test_say_sends_statustext(pair):
+def test_say_sends_statustext_long_ones_in_chunks(pair):
     link, ap = pair({})
-    Vehicle(link).say("AP: improved 0.42->0.58 and more text that is too long to fit", 5)
+    v = Vehicle(link)
+    v.say("AP: improved 0.42->0.58", 5)
+    text = "AP: improved 0.42->0.58 and more text that is too long for one STATUSTEXT"
+    v.say(text, 5)
     time.sleep(0.3)
-    (st,) = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
-    assert st.severity == 5 and st.text == "AP: improved 0.42->0.58 and more text that is too "
+    short, *chunks = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert short.severity == 5 and short.text == "AP: improved 0.42->0.58" and short.id == 0
+    assert [(c.id, c.chunk_seq) for c in chunks] == [(2, 0), (2, 1)]
+    assert "".join(c.text for c in chunks) == text
+
+
+def test_long_statustext_is_reassembled_and_a_crash_keeps_the_whole_report(pair):
+    link, ap = pair({})
+    v = Vehicle(link)
+    report = "Collision: collision with tree (deciduous) at N 12.3 E -4.5 D -5.9 m"
+    for chunk, text_id, seq in statustext_chunks(report, 7):
+        ap.conn.mav.statustext_send(2, chunk, text_id, seq)
+    for chunk, text_id, seq in statustext_chunks("short", 8):
+        ap.conn.mav.statustext_send(6, chunk, text_id, seq)
+    deadline = time.monotonic() + 3
+    while "short" not in v.tm.texts and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert v.tm.texts[-2:] == [report, "short"]
+    assert v.crash == report  # flagged at the first chunk, then the whole text
+
+
+def test_statustext_chunks_round_trip_and_a_lost_chunk():
+    assert statustext_chunks("hello", 5) == [(b"hello", 0, 0)]
+    exact = "x" * 100  # fills two chunks: an empty third one ends it
+    assert [(len(c), i, s) for c, i, s in statustext_chunks(exact, 3)] == [
+        (50, 3, 0), (50, 3, 1), (0, 3, 2)]
+    assert len(statustext_chunks("y" * 5000, 9)) == 9  # cut at MAX_TEXT_BYTES: 8 full + end
+    with pytest.raises(ValueError, match="1-65535"):
+        statustext_chunks("z" * 60, 0)
+    asm = StatustextAssembler(pending=2)
+    text = "".join(f"{i:03d}," for i in range(30))  # 120 bytes: 3 chunks
+    parts = [c.decode() for c, _, _ in statustext_chunks(text, 4)]
+    assert asm.add(4, 0, parts[0]) is None and asm.add(4, 1, parts[1]) is None
+    assert asm.add(4, 2, parts[2]) == text
+    assert asm.add(5, 0, parts[0]) is None
+    assert asm.add(5, 2, parts[2]) == parts[0] + "…" + parts[2]  # chunk 1 was lost
+    for text_id in (6, 7, 8):  # ends lost: only the newest two are kept
+        asm.add(text_id, 0, parts[0])
+    assert list(asm._parts) == [7, 8]
+    assert asm.add(0, 0, "one message") == "one message"
 
 
 def test_retry_refused_because_already_done_counts_as_accepted(pair):

@@ -442,6 +442,19 @@ def test_collision_is_visible_in_telemetry(harness):
     assert hb.system_status == mavlink.MAV_STATE_EMERGENCY
 
 
+def test_a_long_statustext_goes_in_mavlink2_chunks(harness):
+    """A collision report names where: over 50 bytes, it is sent as chunks sharing
+    an id (MAVLink 2's long STATUSTEXT), and they put back together exactly."""
+    report = "collision with tree (deciduous) at N 12.34 E -5.67 D -5.90 m"
+    harness.commander.report_collision(report)
+    harness.keep = True
+    harness.pump(0.5)
+    chunks = [m for m in harness.received if m.get_type() == "STATUSTEXT"]
+    assert len(chunks) == 2 and len({m.id for m in chunks}) == 1 and chunks[0].id > 0
+    assert [m.chunk_seq for m in chunks] == [0, 1]
+    assert "".join(m.text for m in chunks) == f"Collision: {report}"
+
+
 def test_infinite_command_parameters_denied_and_reposition_flies(harness):
     h = harness
     assert h.command(400, 1).result == 0
