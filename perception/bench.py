@@ -10,6 +10,9 @@ worlds, and one world's persons can move the whole figure) and the confident
 false positives: detections of nothing at a calibrated score of 0.5 or 0.9
 (the method's threshold). ``--data`` names
 another folder, such as the evaluation worlds' (configs/detection/evalworlds.yaml).
+A checkpoint with a second stage (perception.refine) is measured with it, and
+``first_stage`` gives the same figures for its first stage alone, measured in
+the same run.
 """
 
 from __future__ import annotations
@@ -32,6 +35,18 @@ def _held_out_ece(det, val, dets, scores, correct):
         return None
     held = cross_fitted(FITTERS[kind], scores, correct, detection_worlds(val, dets))
     return round(expected_calibration_error(held, correct), 4)
+
+
+def _latency_ms(det, images, frames: int) -> np.ndarray:
+    """``detect()``'s wall time per frame, after 10 frames of warm-up."""
+    for im in images[:10]:
+        det.detect(im)
+    lat = []
+    for k in range(frames):
+        t0 = time.perf_counter()
+        det.detect(images[k % len(images)])
+        lat.append(time.perf_counter() - t0)
+    return np.asarray(lat) * 1000
 
 
 def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = None,
@@ -62,14 +77,7 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         rng = np.random.default_rng(0)
         images = [rng.integers(0, 255, (*det.config.image_hw, 3), dtype=np.uint8)
                   for _ in range(10)]
-    for im in images[:10]:
-        det.detect(im)  # warm-up
-    lat = []
-    for k in range(frames):
-        t0 = time.perf_counter()
-        det.detect(images[k % len(images)])
-        lat.append(time.perf_counter() - t0)
-    lat_ms = np.asarray(lat) * 1000
+    lat_ms = _latency_ms(det, images, frames)
     result = {
         "bench": "detector", "checkpoint": checkpoint,
         "checkpoint_bytes": Path(checkpoint).stat().st_size,
@@ -77,6 +85,7 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         "fps": round(1000.0 / float(np.median(lat_ms)), 1),
         "latency_ms": {"p50": round(float(np.percentile(lat_ms, 50)), 2),
                        "p95": round(float(np.percentile(lat_ms, 95)), 2)},
+        "second_stage": det.refine is not None,
     }
     if have_data:
         raw = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu", calibrate=False)
@@ -119,5 +128,21 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
             "ece_before": meta.get("ece_before"), "ece_after": meta.get("ece_after"),
             "quality_source": "checkpoint metadata (measured at training time)",
         })
+    if det.refine is not None:  # what the second stage adds: the first alone, measured now
+        first = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu", refine=False)
+        first_ms = _latency_ms(first, images, frames)
+        result["first_stage"] = {"fps": round(1000.0 / float(np.median(first_ms)), 1),
+                                 "latency_ms_p50": round(float(np.percentile(first_ms, 50)), 2)}
+        if have_data:
+            first_raw = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu",
+                                       refine=False, calibrate=False)
+            first_dets = run_detector(first_raw, val)
+            f = evaluate(first_raw, val, detections=first_dets)
+            result["first_stage"].update({
+                "confident_false_positives": confident_false_positives(
+                    val, [first.calibrated(d) for d in first_dets]),
+                "map50": f["overall"]["map50"], "map": f["overall"]["map"],
+                "map50_within_30m": f.get("within_30m", {}).get("map50"),
+                "map50_within_30m_per_class": f.get("within_30m", {}).get("map50_per_class")})
     result["machine"] = f"{platform.machine()}, {torch.get_num_threads()} threads"
     return result

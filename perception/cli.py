@@ -6,11 +6,13 @@ import argparse
 
 
 def setup_train(parser: argparse.ArgumentParser):
-    from . import train_detector, train_nav
+    from . import train_detector, train_nav, train_refiner
 
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
     for name, module, text in (
         ("detector", train_detector, "train ssd-vgg on a COCO dataset (vantage data detection)"),
+        ("refiner", train_refiner, "train ssd-vgg's second stage (perception.refine) on its "
+                                   "own detections of the training worlds"),
         ("nav", train_nav, "train the navigation network or the classification baseline "
                            "on a confidence manifold"),
     ):

@@ -34,9 +34,11 @@ def run_detector(detector: Detector, dataset: CocoDetectionDataset, batch_size: 
 
 
 def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detection]],
-             keep_ann=None) -> dict:
+             keep_ann=None, pr: bool = False) -> dict:
     """``{"map", "map50"}`` by pycocotools; ``keep_ann(ann) -> bool`` restricts the
-    ground truth (others become crowd/ignored, so detecting them is not penalised)."""
+    ground truth (others become crowd/ignored, so detecting them is not penalised).
+    With ``pr``, also ``"pr50"``: per class, the precision at IoU 0.5 at
+    pycocotools' 101 recall points (-1 past the highest recall reached)."""
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
@@ -78,8 +80,12 @@ def coco_map(dataset: CocoDetectionDataset, detections: Sequence[Sequence[Detect
         p = prec[:, k]
         per_class[dataset.classes[cat_id - 1]] = (float(p[p > -1].mean())
                                                   if np.any(p > -1) else None)
-    return {"map": float(max(ev.stats[0], 0.0)), "map50": float(max(ev.stats[1], 0.0)),
-            "map50_per_class": per_class, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
+    out = {"map": float(max(ev.stats[0], 0.0)), "map50": float(max(ev.stats[1], 0.0)),
+           "map50_per_class": per_class, "n_gt": sum(a["iscrowd"] == 0 for a in anns)}
+    if pr:
+        out["pr50"] = {dataset.classes[c - 1]: prec[:, k].tolist()
+                       for k, c in enumerate(ev.params.catIds)}
+    return out
 
 
 def _xyxy(ann: dict) -> tuple[float, float, float, float]:
@@ -157,3 +163,92 @@ def evaluate(detector: Detector, dataset: CocoDetectionDataset, progress: bool =
             metrics[f"visible_{lo:.1f}_{min(hi, 1.0):.1f}"] = coco_map(
                 dataset, dets, lambda a, lo=lo, hi=hi: lo <= a.get("visible_fraction", -1) < hi)
     return metrics
+
+
+def truth_confidences(dataset: CocoDetectionDataset,
+                      detections: Sequence[Sequence[Detection]]) -> list[dict]:
+    """Per annotated (not ignored) target: its class, distance, visible fraction
+    and ground-truth confidence (DESIGN.md: the best score of a detection of
+    its class at IoU >= 0.5 with its box, else 0)."""
+    from .detection import ground_truth_confidence
+
+    names = dataset.classes
+    rows = []
+    for i, dets in enumerate(detections):
+        for a in dataset.annotations(i):
+            if a.get("iscrowd"):
+                continue
+            label = names[a["category_id"] - 1]
+            rows.append({"label": label, "distance_m": a.get("distance_m"),
+                         "visible_fraction": a.get("visible_fraction"),
+                         "confidence": ground_truth_confidence(dets, label, _xyxy(a))})
+    return rows
+
+
+def detector_plots(dataset: CocoDetectionDataset, raw: Sequence[Sequence[Detection]],
+                   calibrated: Sequence[Sequence[Detection]], out, title: str) -> list:
+    """``<out>.pr.png``: precision-recall at IoU 0.5 per class, every target and
+    those within 30 m (from ``raw``; calibration does not reorder them); and
+    ``<out>.score_vs_distance.png``: each target's ground-truth confidence as
+    the rest of Vantage sees it (``calibrated``) against its distance and its
+    visible fraction, with the mean of each 5 m / 0.1 bin. The manifold needs the
+    confidence to fall with distance and occlusion; this shows whether it does."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    from vantage.artifacts import write_figure_png
+
+    out = Path(out)
+    recall = np.linspace(0, 1, 101)
+    sets = [("all targets", None)]
+    if any("distance_m" in a for a in dataset.data["annotations"]):
+        sets.append(("within 30 m", lambda a: a.get("distance_m", 1e9) < 30))
+    fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 4.5), squeeze=False)
+    for ax, (name, keep) in zip(axes[0], sets, strict=True):
+        m = coco_map(dataset, raw, keep, pr=True)
+        for label, prec in (m.get("pr50") or {}).items():
+            p = np.asarray(prec)
+            ok = p > -1
+            ap = m["map50_per_class"].get(label)
+            ax.plot(recall[ok], p[ok], label=f"{label} (AP@0.5 {ap:.3f})" if ap is not None
+                    else label)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_title(f"{title}: {name}")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:  # none where nothing was detected
+            ax.legend(loc="lower left")
+    paths = [write_figure_png(out.with_suffix(".pr.png"), fig)]
+
+    rows = truth_confidences(dataset, calibrated)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, key, width, xlabel in ((axes[0], "distance_m", 5.0, "distance (m)"),
+                                   (axes[1], "visible_fraction", 0.1, "visible fraction")):
+        for k, label in enumerate(dataset.classes):
+            pts = np.asarray([(r[key], r["confidence"]) for r in rows
+                              if r["label"] == label and r[key] is not None], dtype=np.float64)
+            if not len(pts):
+                continue
+            color = f"C{k}"
+            ax.scatter(pts[:, 0], pts[:, 1], s=3, alpha=0.15, color=color)
+            edges = np.arange(0.0, pts[:, 0].max() + width, width)
+            idx = np.digitize(pts[:, 0], edges) - 1
+            centres = [pts[idx == b].mean(0) for b in range(len(edges)) if (idx == b).sum() >= 5]
+            if centres:
+                c = np.asarray(centres)
+                ax.plot(c[:, 0], c[:, 1], "o-", color=color, label=f"{label} (mean per bin)")
+        ax.axhline(0.9, color="k", ls="--", lw=1, label="the method's 0.9")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("ground-truth confidence (calibrated)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower left" if key == "distance_m" else "upper left", fontsize=8)
+    fig.suptitle(f"{title}: each target's confidence")
+    paths.append(write_figure_png(out.with_suffix(".score_vs_distance.png"), fig))
+    return paths

@@ -146,7 +146,8 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
     """Export a trained ``ssd-vgg`` checkpoint to ONNX plus ``<out>.yaml`` adapter.
 
     The graph is the detector's :class:`perception.ssd_infer.FrozenSSD` (BatchNorm
-    folded, box voting as the checkpoint's config says) for one frame, ``[1, H,
+    folded, box voting as the checkpoint's config says), then its second stage
+    where it has one (:class:`perception.refine.Refine`), for one frame, ``[1, H,
     W, 3]`` RGB 0–255 as float32: what ``ssd-vgg`` detects, onnxruntime detects."""
     import io
 
@@ -155,27 +156,32 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
 
     from vantage.artifacts import write_bytes_atomic, write_text_atomic
 
+    from .refine import Refine
     from .ssd_infer import FrozenSSD
-    from .ssd_vgg import load_checkpoint
+    from .ssd_vgg import load_detector
 
-    model, config, meta = load_checkpoint(checkpoint)
+    model, config, meta, refiner = load_detector(checkpoint)
     h, w = config.image_hw
     frozen = FrozenSSD(model.float().eval(), config.image_hw, config.box_voting_iou)
+    refine = Refine(refiner, config.image_hw) if refiner is not None else None
 
     class _OneFrame(torch.nn.Module):
-        def __init__(self, net: FrozenSSD):
+        def __init__(self, net: FrozenSSD, refine: Refine | None):
             super().__init__()
             self.net = net
+            self.refine = refine
 
         def forward(self, frames):
             out = self.net(frames)[0]
+            if self.refine is not None:  # the second stage too (perception.refine)
+                out = self.refine.one(self.net.normalise(frames), out)
             return out["boxes"], out["scores"], out["labels"]
 
     buf = io.BytesIO()
     with warnings.catch_warnings():
         # the tracer warns that anchors become constants: right for a fixed input size
         warnings.simplefilter("ignore")
-        torch.onnx.export(_OneFrame(frozen), (torch.rand(1, h, w, 3) * 255,), buf,
+        torch.onnx.export(_OneFrame(frozen, refine), (torch.rand(1, h, w, 3) * 255,), buf,
                           opset_version=17, input_names=["images"],
                           output_names=["boxes", "scores", "labels"], dynamo=False)
     out_path = write_bytes_atomic(out_path, buf.getvalue())

@@ -99,14 +99,18 @@ class FrozenSSD(nn.Module):
         if frames.dim() != 4 or tuple(frames.shape[1:]) != (*self.image_hw, 3):
             raise ValueError(f"frames must be [N, {self.image_hw[0]}, {self.image_hw[1]}, 3], "
                              f"got {list(frames.shape)}")
-        # NHWC uint8 seen as NCHW is already channels-last; .float() keeps the layout
-        x = frames.permute(0, 3, 1, 2).float().mul_(self.scale).add_(self.shift)
+        x = self.normalise(frames)
         feats = list(self.backbone(x).values())
         head = self.head(feats)
         logits = head["cls_logits"].transpose(1, 2).contiguous()  # [N, K, A]
         scores = torch.softmax(logits, dim=1)
         return [self._postprocess(reg, sc) for reg, sc in zip(head["bbox_regression"], scores,
                                                               strict=True)]
+
+    def normalise(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[N, H, W, 3]`` frames as the network's float ``[N, 3, H, W]``."""
+        # NHWC uint8 seen as NCHW is already channels-last; .float() keeps the layout
+        return frames.permute(0, 3, 1, 2).float().mul_(self.scale).add_(self.shift)
 
     def _postprocess(self, rel_codes: torch.Tensor, scores: torch.Tensor) -> dict:
         boxes, kept_scores, labels = [], [], []

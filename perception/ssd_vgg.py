@@ -34,6 +34,7 @@ from torchvision.models.detection.ssd import SSD, SSDHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
+from .refine import BoxRefiner, Refine, refiner_blob, refiner_from_blob
 from .ssd_infer import FrozenSSD
 
 CHECKPOINT_FORMAT = "vantage-ssd-vgg/1"
@@ -265,22 +266,37 @@ def model_anchors(config: SSDVGGConfig) -> torch.Tensor:
 
 
 def save_checkpoint(path: str | Path, model: SSD, config: SSDVGGConfig, meta: dict,
-                    half: bool = True) -> Path:
-    """Write ``{format, config, meta, state_dict}`` atomically; fp16 weights by default."""
+                    half: bool = True, refiner: BoxRefiner | None = None) -> Path:
+    """Write ``{format, config, meta, state_dict}`` atomically, and ``refiner``
+    (its config and weights) where there is one; fp16 weights by default."""
     from vantage.artifacts import write_bytes_atomic
 
     state = {k: (v.half() if half and v.is_floating_point() else v).cpu()
              for k, v in model.state_dict().items()}
     import io
 
+    blob = {"format": CHECKPOINT_FORMAT, "config": asdict(config), "meta": meta,
+            "state_dict": state}
+    if refiner is not None:
+        if tuple(refiner.config.classes) != tuple(config.classes):
+            raise ValueError(f"the refiner's classes {refiner.config.classes} are not the "
+                             f"detector's {config.classes}")
+        blob["refiner"] = refiner_blob(refiner, half=half)
     buf = io.BytesIO()
-    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(config), "meta": meta,
-                "state_dict": state}, buf)
+    torch.save(blob, buf)
     return write_bytes_atomic(path, buf.getvalue())
 
 
 def load_checkpoint(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict]:
-    """Load a checkpoint; any problem is one :class:`DetectorError` naming the file."""
+    """Load a checkpoint's SSD; any problem is one :class:`DetectorError` naming
+    the file. (:func:`load_detector` gives its refiner too.)"""
+    return load_detector(path)[:3]
+
+
+def load_detector(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict, BoxRefiner | None]:
+    """Load a checkpoint: the SSD, its config, metadata and second stage
+    (perception.refine; None in a checkpoint without one). Any problem is one
+    :class:`DetectorError` naming the file."""
     path = Path(path)
     if not path.is_file():
         raise DetectorError(f"{path}: no such checkpoint")
@@ -303,8 +319,19 @@ def load_checkpoint(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict]:
         first = str(err).splitlines()[0][:160]
         raise DetectorError(f"{path}: checkpoint does not match the ssd-vgg architecture "
                             f"({first})") from None
+    refiner = None
+    if blob.get("refiner") is not None:
+        try:
+            refiner = refiner_from_blob(blob["refiner"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            first = str(err).splitlines()[0][:160]
+            raise DetectorError(f"{path}: its refiner does not match the refiner "
+                                f"architecture ({first})") from None
+        if tuple(refiner.config.classes) != tuple(config.classes):
+            raise DetectorError(f"{path}: its refiner's classes {refiner.config.classes} are "
+                                f"not the detector's {config.classes}")
     model.eval()
-    return model, config, dict(blob.get("meta", {}))
+    return model, config, dict(blob.get("meta", {})), refiner
 
 
 def file_sha256(path: str | Path) -> str:
@@ -326,16 +353,22 @@ class SSDVGGDetector(Detector):
     Uses two CPU threads by default (``torch.set_num_threads``), or CUDA when
     ``device="cuda"`` and one is present. ``detect`` runs :class:`FrozenSSD`, a
     copy of the weights made here; ``self.model`` is the torchvision ``SSD``.
+    Where the checkpoint has a second stage (perception.refine; ``refiner=``
+    for one in memory), its detections are refined by it, unless
+    ``refine=False`` (the first stage alone).
     """
 
     def __init__(self, checkpoint: str | Path | None = None, model: SSD | None = None,
                  config: SSDVGGConfig | None = None, device: str | None = None,
-                 threads: int | None = 2, calibrate: bool = True):
+                 threads: int | None = 2, calibrate: bool = True,
+                 refiner: BoxRefiner | None = None, refine: bool = True):
         if (checkpoint is None) == (model is None):
             raise DetectorError("give exactly one of checkpoint= or model=")
+        if checkpoint is not None and refiner is not None:
+            raise DetectorError("refiner= goes with model=; a checkpoint brings its own")
         self.meta: dict = {}
         if checkpoint is not None:
-            model, config, self.meta = load_checkpoint(checkpoint)
+            model, config, self.meta, refiner = load_detector(checkpoint)
         self.config = config or SSDVGGConfig()
         self.classes = tuple(self.config.classes)
         if threads:
@@ -344,7 +377,12 @@ class SSDVGGDetector(Detector):
         self.model = model.to(self.device).eval()
         # what detect() runs: the same detections, BatchNorm folded, channels-last
         self.frozen = FrozenSSD(self.model, self.config.image_hw, self.config.box_voting_iou)
+        self.refiner = refiner if refine else None
+        self.refine = (Refine(refiner, self.config.image_hw).to(self.device)
+                       if refiner is not None and refine else None)
         cal = self.meta.get("calibration")
+        if refiner is not None and not refine:  # the first stage's own calibration
+            cal = (self.meta.get("refiner") or {}).get("first_stage_calibration")
         if calibrate and cal:
             from .calibration import calibration_from_dict
 
@@ -356,7 +394,10 @@ class SSDVGGDetector(Detector):
             return []
         for im in images:
             validate_image(im, self.config.image_hw)
-        outputs = self.frozen(torch.from_numpy(np.stack(images)).to(self.device))
+        frames = torch.from_numpy(np.stack(images)).to(self.device)
+        outputs = self.frozen(frames)
+        if self.refine is not None:
+            outputs = self.refine(self.frozen.normalise(frames), outputs)
         results = []
         for out in outputs:
             boxes = out["boxes"].cpu().numpy()  # clipped to the frame by FrozenSSD

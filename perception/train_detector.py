@@ -38,7 +38,8 @@ from vantage.configfile import StrictModel
 
 from .calibration import FITTERS, expected_calibration_error, reliability_diagram
 from .coco import CocoDetectionDataset
-from .evaluate_detector import evaluate, run_detector, score_correct_pairs
+from .detection import Detection
+from .evaluate_detector import detector_plots, evaluate, run_detector, score_correct_pairs
 from .ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
 
 # match_anchors: the lowest IoU at which a box's k best anchors are positives
@@ -616,7 +617,8 @@ def anchor_summary(dataset: CocoDetectionDataset, model_cfg: SSDVGGConfig) -> di
 
 def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
                            val_set: CocoDetectionDataset, out: Path, kind: str,
-                           threads: int = 2, progress: bool = False) -> dict:
+                           threads: int = 2, progress: bool = False,
+                           refiner=None) -> dict:
     """Evaluate on val (mAP, binned), calibrate, save the checkpoint and sidecar.
 
     The calibration shipped is fitted on all val detections; ``ece_after`` is
@@ -624,7 +626,7 @@ def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
     (cross-fitting by world), so it is not the in-sample fit error.
     """
     raw = SSDVGGDetector(model=model, config=model_cfg, threads=threads, device="cpu",
-                         calibrate=False)
+                         calibrate=False, refiner=refiner)
     dets = run_detector(raw, val_set, progress=progress)
     meta["metrics"] = evaluate(raw, val_set, detections=dets)
     scores, correct = score_correct_pairs(val_set, dets)
@@ -646,11 +648,17 @@ def evaluate_and_calibrate(model, model_cfg: SSDVGGConfig, meta: dict,
         reliability_diagram(scores, correct, out.with_suffix(".reliability.png"),
                             title=f"ssd-vgg on val worlds ({kind}, held out per world)",
                             calibrated_scores=held_out)
-    save_checkpoint(out, model, model_cfg, meta)
+    shown = dets  # the scores the rest of Vantage sees: calibrated where it is
+    if kind != "none" and len(scores) >= 2:
+        shown = [[Detection(d.label, float(c), d.box_xyxy)
+                  for d, c in zip(ds, cal(np.array([d.score for d in ds])), strict=True)]
+                 if ds else ds for ds in dets]
+    detector_plots(val_set, dets, shown, out, "ssd-vgg on val worlds")
+    save_checkpoint(out, model, model_cfg, meta, refiner=refiner)
     sidecar = {k: meta.get(k) for k in ("classes", "input_hw", "anchors", "metrics", "command",
                                         "ece_before", "ece_after", "ece_after_in_sample",
                                         "ece_after_method", "calibration", "train_config",
-                                        "recalibrated_by")}
+                                        "recalibrated_by", "refiner")}
     sidecar["box_voting_iou"] = model_cfg.box_voting_iou  # what the metrics were measured with
     write_text_atomic(out.with_suffix(".json"), json.dumps(sidecar, indent=2, default=str))
     return sidecar
@@ -675,12 +683,12 @@ def cross_fitted(fit, scores: np.ndarray, correct: np.ndarray, groups: np.ndarra
 
 def recalibrate(checkpoint: str | Path, data: str | Path, kind: str, command: str) -> dict:
     """Re-evaluate and re-calibrate a trained checkpoint on ``data``'s val split."""
-    from .ssd_vgg import load_checkpoint
+    from .ssd_vgg import load_detector
 
-    model, model_cfg, meta = load_checkpoint(checkpoint)
+    model, model_cfg, meta, refiner = load_detector(checkpoint)
     meta["recalibrated_by"] = command
     return evaluate_and_calibrate(model, model_cfg, meta, CocoDetectionDataset(data, "val"),
-                                  Path(checkpoint), kind)
+                                  Path(checkpoint), kind, refiner=refiner)
 
 
 def setup(parser: argparse.ArgumentParser):

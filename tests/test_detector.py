@@ -191,6 +191,9 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert "2-fold" in det.meta["ece_after_method"]
     assert det.meta["ece_after"] >= 0 and "ece_after_in_sample" in det.meta
     assert out.with_suffix(".reliability.png").stat().st_size > 5000
+    # PR curves and each target's confidence against distance and visibility
+    assert out.with_suffix(".pr.png").stat().st_size > 5000
+    assert out.with_suffix(".score_vs_distance.png").stat().st_size > 5000
     # resume: a finished state resumes to nothing new and gives the same model
     result2 = train(cfg, progress=False, command="test")
     assert result2["metrics"] == result["metrics"]
@@ -781,3 +784,28 @@ def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
     assert capsys.readouterr().err == ""
     free = available_memory_mb()
     assert free is None or free > 0
+
+
+def test_truth_confidences_and_pr_curves(tmp_path):
+    from perception.evaluate_detector import coco_map, truth_confidences
+
+    data = synthetic_dataset(tmp_path / "data")
+    val = CocoDetectionDataset(data, "val")
+    perfect = []
+    for i in range(len(val)):
+        dets = []
+        for a in val.annotations(i):
+            if not a["iscrowd"]:
+                x, y, w, h = a["bbox"]
+                dets.append(Detection(val.classes[a["category_id"] - 1], 0.8, (x, y, x + w, y + h)))
+        perfect.append(dets)
+    rows = truth_confidences(val, perfect)
+    assert rows and all(r["confidence"] == 0.8 for r in rows)  # crowd boxes left out
+    assert all(r["distance_m"] is not None for r in rows)
+    empty = truth_confidences(val, [[] for _ in range(len(val))])
+    assert all(r["confidence"] == 0.0 for r in empty)
+    m = coco_map(val, perfect, pr=True)
+    assert set(m["pr50"]) == {"car", "person"}
+    for prec in m["pr50"].values():
+        assert len(prec) == 101
+        assert min(prec) == pytest.approx(1.0) or max(prec) == -1  # all found, nothing else
