@@ -206,18 +206,22 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     val_set = CocoDetectionDataset(cfg.data, "val")
     t_start = time.perf_counter()
 
+    from .ssd_vgg import file_sha256
+
     dets_path = out.with_suffix(".refiner-dets.npz")
     indices = list(range(0, len(train_set), cfg.image_step))
+    detector_sha = file_sha256(cfg.detector)
     dets = None
     if dets_path.exists():
         with np.load(dets_path) as f:
             dets = {k: f[k] for k in f.files}
-        if dets["index"].tolist() != indices:
-            dets = None  # another image step or dataset: detect again
+        if (dets["index"].tolist() != indices or "detector_sha256" not in dets
+                or str(dets["detector_sha256"]) != detector_sha):
+            dets = None  # another detector, image step or dataset: detect again
     if dets is None:
         dets = detect_split(model, model_cfg, train_set, indices, cfg.max_boxes, progress)
         buf = io.BytesIO()
-        np.savez(buf, **dets)
+        np.savez(buf, detector_sha256=np.array(detector_sha), **dets)
         write_bytes_atomic(dets_path, buf.getvalue())
     mean = torch.tensor(model_cfg.image_mean).view(1, 3, 1, 1)
     std = torch.tensor(model_cfg.image_std).view(1, 3, 1, 1)
@@ -231,9 +235,17 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=steps * cfg.epochs,
                                                 pct_start=0.1)
     state_path = out.with_suffix(".refiner-state.pt")
+    # what the state was trained for: a run of another recipe starts afresh
+    key = json.dumps({**cfg.model_dump(exclude={"threads", "out"}), "detector": detector_sha},
+                     sort_keys=True, default=str)
     log, epoch0 = [], 0
-    if state_path.exists():
-        st = torch.load(state_path, map_location="cpu", weights_only=True)
+    st = (torch.load(state_path, map_location="cpu", weights_only=True)
+          if state_path.exists() else None)
+    if st is not None and st.get("key") != key:
+        print(f"{state_path}: made for another recipe or detector; training afresh",
+              file=sys.stderr)
+        st = None
+    if st is not None:
         refiner.load_state_dict(st["refiner"])
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
@@ -267,7 +279,8 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
                     "wall_s": round(time.perf_counter() - t0, 1)})
         buf = io.BytesIO()
         torch.save({"refiner": refiner.state_dict(), "opt": opt.state_dict(),
-                    "sched": sched.state_dict(), "epoch": epoch + 1, "log": log}, buf)
+                    "sched": sched.state_dict(), "epoch": epoch + 1, "log": log, "key": key},
+                   buf)
         write_bytes_atomic(state_path, buf.getvalue())
         print(json.dumps(log[-1]), file=sys.stderr)
 

@@ -237,6 +237,17 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
         result = train_refiner(cfg, progress=False, command="refine test")
     d = SSDVGGDetector(checkpoint=out)
     assert d.refine is not None and d.calibration is not None
+    # a state made for another recipe is not resumed: trained afresh
+    with monkeypatch.context() as m:
+        m.setattr(td, "evaluate_and_calibrate", killed)
+        with pytest.raises(Killed):
+            train_refiner(cfg, progress=False)
+    with monkeypatch.context() as m:
+        m.setattr(tr, "refiner_losses", killed)  # resumed, it would not train at all
+        with pytest.raises(Killed):
+            train_refiner(cfg.model_copy(update={"lr": 1e-3}), progress=False)
+    out.with_suffix(".refiner-state.pt").unlink()
+    out.with_suffix(".refiner-dets.npz").unlink()
     info = d.meta["refiner"]
     assert info["command"] == "refine test" and len(info["log"]) == 2
     assert info["examples"] == sum(info["examples_by_class"].values()) > 0
