@@ -172,9 +172,10 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
             self.refine = refine
 
         def forward(self, frames):
-            out = self.net(frames)[0]
+            x = self.net.normalise(frames)
+            out = self.net.detect_normalised(x)[0]
             if self.refine is not None:  # the second stage too (perception.refine)
-                out = self.refine.one(self.net.normalise(frames), out)
+                out = self.refine.one(x, out)
             return out["boxes"], out["scores"], out["labels"]
 
     buf = io.BytesIO()

@@ -99,7 +99,12 @@ class FrozenSSD(nn.Module):
         if frames.dim() != 4 or tuple(frames.shape[1:]) != (*self.image_hw, 3):
             raise ValueError(f"frames must be [N, {self.image_hw[0]}, {self.image_hw[1]}, 3], "
                              f"got {list(frames.shape)}")
-        x = self.normalise(frames)
+        return self.detect_normalised(self.normalise(frames))
+
+    @torch.inference_mode()
+    def detect_normalised(self, x: torch.Tensor) -> list[dict[str, torch.Tensor]]:
+        """:meth:`forward` of frames already through :meth:`normalise` (the
+        second stage crops from the same tensor)."""
         feats = list(self.backbone(x).values())
         head = self.head(feats)
         logits = head["cls_logits"].transpose(1, 2).contiguous()  # [N, K, A]

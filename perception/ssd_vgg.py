@@ -377,7 +377,6 @@ class SSDVGGDetector(Detector):
         self.model = model.to(self.device).eval()
         # what detect() runs: the same detections, BatchNorm folded, channels-last
         self.frozen = FrozenSSD(self.model, self.config.image_hw, self.config.box_voting_iou)
-        self.refiner = refiner if refine else None
         self.refine = (Refine(refiner, self.config.image_hw).to(self.device)
                        if refiner is not None and refine else None)
         cal = self.meta.get("calibration")
@@ -394,10 +393,10 @@ class SSDVGGDetector(Detector):
             return []
         for im in images:
             validate_image(im, self.config.image_hw)
-        frames = torch.from_numpy(np.stack(images)).to(self.device)
-        outputs = self.frozen(frames)
+        x = self.frozen.normalise(torch.from_numpy(np.stack(images)).to(self.device))
+        outputs = self.frozen.detect_normalised(x)
         if self.refine is not None:
-            outputs = self.refine(self.frozen.normalise(frames), outputs)
+            outputs = self.refine(x, outputs)
         results = []
         for out in outputs:
             boxes = out["boxes"].cpu().numpy()  # clipped to the frame by FrozenSSD
