@@ -43,18 +43,17 @@ bench: $(STAMP)
 # twenty-eight worlds, five epochs").
 # `--config configs/detection/train_dr32.yaml --epochs 10` trains the detector
 # shipped before it, on thirty-two worlds.
-# Then the two-stage detector (perception.refine, 20 Dec; not the default yet):
-# a small network that looks again at each frame's 24 best detections, up
-# close, and gives its class and a box correction, trained 4 epochs on the
-# first stage's own detections of every second training image, written with
-# the first stage into models/ssd_vgg_2stage.pt and calibrated again
-# (models/README.md, "A second stage").
+# Then its second stage (perception.refine; the shipped detector is two-stage
+# since 20 Dec 23:00): a small network that looks again at each frame's 24
+# best detections, up close, and gives its class and a box correction, trained
+# 4 epochs on the first stage's own detections of every second training image,
+# written into models/ssd_vgg.pt beside the first stage and calibrated again
+# (models/README.md, "A second stage"): 0.936 within 30 m on the val worlds.
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
 	$(BIN)/vantage train detector --data data/detection_dr128 --out models/ssd_vgg.pt --epochs 5 \
 		--widths 16 32 48 64 96 --extra-width 96 --cache-mb 8000
-	$(BIN)/vantage train refiner --data data/detection_dr128 --detector models/ssd_vgg.pt \
-		--out models/ssd_vgg_2stage.pt
+	$(BIN)/vantage train refiner --data data/detection_dr128 --detector models/ssd_vgg.pt
 
 # Rebuild the navigation networks from the shipped detector (for the top-down
 # detector of 17 Dec 05:40 they ended >= 0.9 less often than the shipped pair,

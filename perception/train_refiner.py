@@ -57,6 +57,8 @@ class RefinerTrainConfig(StrictModel):
     fg_iou: float = Field(0.5, gt=0, le=1)
     reg_iou: float = Field(0.3, gt=0, le=1)
     box_weight: float = Field(1.0, ge=0)
+    colour: float = Field(0.0, ge=0, le=1, description="colour jitter: saturation scaled "
+                          "by 1 +- colour, each channel's gain by 1 +- colour/2")
     # the architecture: RefinerConfig's defaults
     crop: int = RefinerConfig.crop
     context: float = RefinerConfig.context
@@ -177,11 +179,34 @@ def refiner_losses(refiner: BoxRefiner, crops, boxes, scores, labels, cls, targe
     return cls_loss, box_loss
 
 
-def augment(crops: torch.Tensor, target: torch.Tensor, boxes: torch.Tensor,
-            gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Horizontal flips (a region is centred on its box, so the box stays and
-    its target mirrors about the box's centre) and brightness/contrast jitter."""
+def colour_jitter(crops: torch.Tensor, gen: torch.Generator, colour: float,
+                  mean: tuple[float, float, float], std: tuple[float, float, float],
+                  ) -> torch.Tensor:
+    """Each crop's saturation scaled by ``1 +- colour`` and each channel's gain
+    by ``1 +- colour / 2``, in pixel values (the crops are normalised by
+    ``mean`` and ``std``); ``colour`` 0 leaves them as they are."""
+    if colour <= 0:
+        return crops
     k = len(crops)
+    m = torch.tensor(mean).view(1, 3, 1, 1)
+    sd = torch.tensor(std).view(1, 3, 1, 1)
+    rgb = crops * sd + m
+    grey = (rgb * torch.tensor((0.299, 0.587, 0.114)).view(1, 3, 1, 1)).sum(1, True)
+    sat = 1.0 + colour * (2 * torch.rand(k, 1, 1, 1, generator=gen) - 1)
+    gain = 1.0 + colour * (torch.rand(k, 3, 1, 1, generator=gen) - 0.5)
+    return ((grey + sat * (rgb - grey)) * gain - m) / sd
+
+
+def augment(crops: torch.Tensor, target: torch.Tensor, boxes: torch.Tensor,
+            gen: torch.Generator, colour: float = 0.0,
+            mean: tuple[float, float, float] = (0.485, 0.456, 0.406),
+            std: tuple[float, float, float] = (0.229, 0.224, 0.225),
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Horizontal flips (a region is centred on its box, so the box stays and
+    its target mirrors about the box's centre), colour jitter
+    (:func:`colour_jitter`) and brightness/contrast jitter."""
+    k = len(crops)
+    crops = colour_jitter(crops, gen, colour, mean, std)
     flip = torch.rand(k, generator=gen) < 0.5
     crops = torch.where(flip[:, None, None, None], crops.flip(3), crops)
     cx = (boxes[:, 0] + boxes[:, 2])[:, None]
@@ -264,7 +289,8 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
             it = tqdm(it, desc=f"refiner epoch {epoch + 1}/{cfg.epochs}", unit="step")
         for s in it:
             b = order[s * cfg.batch_size:(s + 1) * cfg.batch_size]
-            crops, target = augment(ex["crops"][b].float(), ex["target"][b], ex["boxes"][b], gen)
+            crops, target = augment(ex["crops"][b].float(), ex["target"][b], ex["boxes"][b],
+                                    gen, cfg.colour, model_cfg.image_mean, model_cfg.image_std)
             cls_loss, box_loss = refiner_losses(
                 refiner, crops.contiguous(memory_format=torch.channels_last), ex["boxes"][b],
                 ex["scores"][b], ex["labels"][b], ex["cls"][b], target, ex["reg"][b], coder)
@@ -322,6 +348,9 @@ def setup(parser: argparse.ArgumentParser):
                         help="AdamW's peak learning rate, one-cycle (default 0.003)")
     parser.add_argument("--fg-iou", type=float, default=0.5,
                         help="a detection at this IoU with a box is that box's class (0.5)")
+    parser.add_argument("--colour", type=float, default=0.0, metavar="C",
+                        help="colour jitter: saturation x (1 +- C), each channel's gain "
+                             "x (1 +- C/2) (default 0)")
     parser.add_argument("--seed", type=int, default=0,
                         help="the refiner's initial weights and the example order (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -332,7 +361,7 @@ def setup(parser: argparse.ArgumentParser):
         cfg = validate_mapping(RefinerTrainConfig, {
             "detector": args.detector, "data": args.data, "out": args.out,
             "image_step": args.image_step, "epochs": args.epochs, "lr": args.lr,
-            "fg_iou": args.fg_iou, "seed": args.seed}, "command line")
+            "fg_iou": args.fg_iou, "colour": args.colour, "seed": args.seed}, "command line")
         result = train_refiner(cfg, progress=not args.no_progress,
                                command="vantage " + " ".join(sys.argv[1:]))
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")

@@ -15,7 +15,7 @@ from perception.refine import (
     regions,
 )
 from perception.ssd_vgg import SSDVGGDetector, build_model, load_detector, save_checkpoint
-from perception.train_refiner import augment, label_examples, refiner_losses
+from perception.train_refiner import augment, colour_jitter, label_examples, refiner_losses
 
 SMALL = RefinerConfig(crop=12, widths=(4, 4, 4), hidden=8, max_boxes=5)
 
@@ -93,6 +93,24 @@ def test_flip_mirrors_the_target_about_the_box_centre():
             assert torch.allclose(t, torch.tensor([[7.0, 11.0, 18.0, 31.0]]))
         seen.add(flipped)
     assert seen == {True, False}
+
+
+def test_colour_jitter_scales_saturation_and_channel_gains_in_pixel_values():
+    mean, std = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+    m, sd = torch.tensor(mean).view(1, 3, 1, 1), torch.tensor(std).view(1, 3, 1, 1)
+    grey = ((torch.full((64, 3, 6, 6), 0.5) - m) / sd)  # saturation cannot change grey
+    g = torch.Generator().manual_seed(0)
+    assert colour_jitter(grey, g, 0.0, mean, std) is grey
+    out = colour_jitter(grey, g, 0.3, mean, std) * sd + m
+    gains = out[:, :, 0, 0] / 0.5  # per crop and channel
+    assert torch.allclose(out, out[:, :, :1, :1].expand_as(out))  # uniform crops stay uniform
+    assert gains.min() >= 0.85 - 1e-5 and gains.max() <= 1.15 + 1e-5
+    assert gains.std(0).min() > 0.05  # each channel's gain varies from crop to crop
+    # a pure red crop at saturation s and gains (1, 1, 1) would be grey + s (red - grey):
+    # its channels keep their order, red above green and blue
+    red = ((torch.tensor([0.8, 0.2, 0.2]).view(1, 3, 1, 1).expand(64, 3, 4, 4) - m) / sd)
+    out = colour_jitter(red, torch.Generator().manual_seed(1), 0.3, mean, std) * sd + m
+    assert (out[:, 0] > out[:, 1]).all() and (out[:, 0] > out[:, 2]).all()
 
 
 def test_refine_keeps_labels_limits_boxes_and_folds_batchnorm():

@@ -13,7 +13,7 @@ import sys
 import pytest
 from companionkit import REPO
 
-CAR_NE_M = (2.8, 31.6)  # the demo's car in eval world 0 (mission/examples/demo.yaml)
+CAR_NE_M = (20.0, 1.95)  # the demo's car in eval world 0 (mission/examples/demo.yaml)
 
 
 @pytest.mark.sitl
