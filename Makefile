@@ -44,7 +44,7 @@ bench: $(STAMP)
 # `--config configs/detection/train_dr32.yaml --epochs 10` trains the detector
 # shipped before it, on thirty-two worlds.
 # Then its second stage (perception.refine; the shipped detector is two-stage
-# since 20 Dec 23:00): a small network that looks again at each frame's 24
+# since 20 Dec 23:40): a small network that looks again at each frame's 24
 # best detections, up close, and gives its class and a box correction, trained
 # 4 epochs on the first stage's own detections of every second training image,
 # written into models/ssd_vgg.pt beside the first stage and calibrated again

@@ -127,6 +127,7 @@ class RunRecorder:
             ax.plot(b[1], b[0], "g^", ms=12, label=f"best {result.best.confidence:.2f}")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
+        ax.margins(0.12)  # markers (the target's star) clear of the frame's edge
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=8, loc="best")
         ax.set_title("track, top-down (NED)")
