@@ -9,7 +9,8 @@
    leaves it out. Those of the right label at IoU >= ``reg_iou`` learn the
    correction to that box.
 3. Their crops (perception.refine.crop_boxes) are cut once and kept in memory;
-   training flips them and jitters their brightness and contrast.
+   training flips them and jitters their brightness and contrast (and their
+   colour, with ``colour`` > 0).
 4. The detector's checkpoint is written again with the refiner in it,
    evaluated on the val split and calibrated on the refined scores
    (train_detector.evaluate_and_calibrate).
@@ -180,13 +181,15 @@ def refiner_losses(refiner: BoxRefiner, crops, boxes, scores, labels, cls, targe
 
 
 def colour_jitter(crops: torch.Tensor, gen: torch.Generator, colour: float,
-                  mean: tuple[float, float, float], std: tuple[float, float, float],
-                  ) -> torch.Tensor:
+                  mean: tuple[float, float, float] | None,
+                  std: tuple[float, float, float] | None) -> torch.Tensor:
     """Each crop's saturation scaled by ``1 +- colour`` and each channel's gain
     by ``1 +- colour / 2``, in pixel values (the crops are normalised by
     ``mean`` and ``std``); ``colour`` 0 leaves them as they are."""
     if colour <= 0:
         return crops
+    if mean is None or std is None:
+        raise ValueError("colour jitter needs the crops' normalisation (mean, std)")
     k = len(crops)
     m = torch.tensor(mean).view(1, 3, 1, 1)
     sd = torch.tensor(std).view(1, 3, 1, 1)
@@ -199,12 +202,13 @@ def colour_jitter(crops: torch.Tensor, gen: torch.Generator, colour: float,
 
 def augment(crops: torch.Tensor, target: torch.Tensor, boxes: torch.Tensor,
             gen: torch.Generator, colour: float = 0.0,
-            mean: tuple[float, float, float] = (0.485, 0.456, 0.406),
-            std: tuple[float, float, float] = (0.229, 0.224, 0.225),
+            mean: tuple[float, float, float] | None = None,
+            std: tuple[float, float, float] | None = None,
             ) -> tuple[torch.Tensor, torch.Tensor]:
     """Horizontal flips (a region is centred on its box, so the box stays and
     its target mirrors about the box's centre), colour jitter
-    (:func:`colour_jitter`) and brightness/contrast jitter."""
+    (:func:`colour_jitter`; ``colour`` > 0 needs the crops' ``mean`` and
+    ``std``) and brightness/contrast jitter."""
     k = len(crops)
     crops = colour_jitter(crops, gen, colour, mean, std)
     flip = torch.rand(k, generator=gen) < 0.5
