@@ -806,6 +806,8 @@ def test_truth_confidences_and_pr_curves(tmp_path):
     assert all(r["confidence"] == 0.0 for r in empty)
     m = coco_map(val, perfect, pr=True)
     assert set(m["pr50"]) == {"car", "person"}
-    for prec in m["pr50"].values():
-        assert len(prec) == 101
-        assert min(prec) == pytest.approx(1.0) or max(prec) == -1  # all found, nothing else
+    assert all(len(prec) == 101 for prec in m["pr50"].values())
+    # the val split's one person found and nothing else: precision 1 at every recall;
+    # it has no car, so pycocotools gives cars -1 throughout
+    assert min(m["pr50"]["person"]) == pytest.approx(1.0)
+    assert max(m["pr50"]["car"]) == -1
