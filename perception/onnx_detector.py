@@ -193,7 +193,9 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
                   "scale": 1.0},
         "outputs": {"boxes": "boxes", "scores": "scores", "labels": "labels",
                     "box_format": "xyxy", "normalized": False, "label_offset": 1},
-        "score_thresh": config.score_thresh,
+        # the graph applies the first stage's score_thresh itself; a second
+        # stage's scores may then fall below it, and ssd-vgg keeps them
+        "score_thresh": 0.0,
         "calibration": meta.get("calibration"),
     }
     write_text_atomic(out_path.with_suffix(".yaml"), yaml.safe_dump(adapter, sort_keys=False))

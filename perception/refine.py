@@ -144,7 +144,9 @@ class BoxRefiner(nn.Module):
         n = len(self.config.classes)
         h = self.fc(torch.cat([self.features(crops), box_features(boxes, scores, labels, n)], 1))
         deltas = self.box(h).view(-1, n, 4)
-        own = deltas[torch.arange(len(labels), device=labels.device), labels - 1]
+        # a gather, not deltas[arange(len(labels)), ...]: under the ONNX tracer
+        # len() would freeze the traced frame's count of boxes into the graph
+        own = deltas.gather(1, (labels - 1).view(-1, 1, 1).expand(-1, 1, 4)).squeeze(1)
         return self.cls(h), own
 
 

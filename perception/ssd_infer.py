@@ -40,6 +40,7 @@ import copy
 import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
+from torchvision.models.detection._utils import _topk_min
 from torchvision.models.detection.image_list import ImageList
 from torchvision.models.detection.ssd import SSD
 from torchvision.ops import boxes as box_ops
@@ -123,7 +124,9 @@ class FrozenSSD(nn.Module):
             score = scores[label]
             idx = torch.nonzero(score > self.score_thresh).squeeze(1)
             score = score[idx]
-            score, order = score.topk(min(self.topk_candidates, score.numel()))
+            # torchvision's own min: under the ONNX tracer a Python min() of the
+            # sizes would freeze into the graph the count of the frame it traced
+            score, order = score.topk(_topk_min(score, self.topk_candidates, 0))
             idx = idx[order]
             box = self.box_coder.decode_single(rel_codes[idx], self.anchors[idx])
             boxes.append(box_ops.clip_boxes_to_image(box, self.image_hw))

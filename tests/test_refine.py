@@ -1,5 +1,7 @@
 """ssd-vgg's second stage (perception.refine, perception.train_refiner)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -297,6 +299,44 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     recalibrate(out, data, "temperature", "recal")
     again = SSDVGGDetector(checkpoint=out)
     assert again.refine is not None and again.meta["calibration"]["kind"] == "temperature"
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "ssd_vgg.pt"
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="models/ssd_vgg.pt not built (make models)")
+def test_onnx_export_of_the_shipped_detector_on_frames_unlike_the_traced_one(tmp_path):
+    """The export traces one random frame. Frames with other counts of candidates
+    and boxes must run too: a top-k of the traced count, or an index of the
+    traced count of boxes, failed in onnxruntime on every real frame with
+    fewer than 200 candidates of a class or fewer boxes than the second stage
+    takes."""
+    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+
+    onnx_path = export_ssd_vgg(SHIPPED, tmp_path / "m.onnx")
+    torch_det = SSDVGGDetector(checkpoint=SHIPPED)
+    onnx_det = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
+    rng = np.random.default_rng(0)
+    frames = {
+        "noise": rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8),
+        "grey": np.full((240, 420, 3), 128, dtype=np.uint8),
+        "black": np.zeros((240, 420, 3), dtype=np.uint8),
+        "sky over ground": np.concatenate(
+            [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),
+             rng.integers(60, 120, size=(120, 420, 3), dtype=np.uint8)]),
+    }
+    counts = {name: len(torch_det.detect(im)) for name, im in frames.items()}
+    # what makes the frames unlike each other (and unlike the traced one)
+    assert counts["grey"] == 0 and 0 < counts["black"] < torch_det.refine.config.max_boxes
+    assert len(set(counts.values())) == len(counts)
+    for name, image in frames.items():
+        # boxes the calibration scores 0 tie: float rounding may settle their
+        # NMS either way (on the black frame, two boxes at 0.0 differ)
+        a, b = ([d for d in det.detect(image) if d.score > 1e-3] for det in (torch_det, onnx_det))
+        assert len(a) == len(b), name
+        for da, db in zip(a, b, strict=True):
+            assert da.label == db.label and abs(da.score - db.score) < 1e-3, name
+            assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2), name
 
 
 def test_onnx_export_has_the_second_stage(tmp_path):
