@@ -12,7 +12,8 @@ false positives: detections of nothing at a calibrated score of 0.5 or 0.9
 another folder, such as the evaluation worlds' (configs/detection/evalworlds.yaml).
 A checkpoint with a second stage (perception.refine) is measured with it, and
 ``first_stage`` gives the same figures for its first stage alone, measured in
-the same run.
+the same run. ``backend`` is the one ``ssd-vgg`` runs by default (onnxruntime
+on a CPU); ``torch_backend`` times the same detector in PyTorch in the same run.
 """
 
 from __future__ import annotations
@@ -86,7 +87,15 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         "latency_ms": {"p50": round(float(np.percentile(lat_ms, 50)), 2),
                        "p95": round(float(np.percentile(lat_ms, 95)), 2)},
         "second_stage": det.refine is not None,
+        "backend": det.backend,
     }
+    if det.backend != "torch":  # the same network in PyTorch, measured now beside it
+        in_torch = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu",
+                                  backend="torch")
+        torch_ms = _latency_ms(in_torch, images, frames)
+        result["torch_backend"] = {"fps": round(1000.0 / float(np.median(torch_ms)), 1),
+                                   "latency_ms_p50": round(float(np.percentile(torch_ms, 50)), 2),
+                                   "latency_ms_p95": round(float(np.percentile(torch_ms, 95)), 2)}
     if have_data:
         raw = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu", calibrate=False)
         dets = run_detector(raw, val)

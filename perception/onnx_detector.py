@@ -15,7 +15,6 @@ adapter file beside it (tests check onnxruntime against PyTorch).
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -149,43 +148,19 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
     folded, box voting as the checkpoint's config says), then its second stage
     where it has one (:class:`perception.refine.Refine`), for one frame, ``[1, H,
     W, 3]`` RGB 0–255 as float32: what ``ssd-vgg`` detects, onnxruntime detects."""
-    import io
-
-    import torch
     import yaml
 
     from vantage.artifacts import write_bytes_atomic, write_text_atomic
 
     from .refine import Refine
-    from .ssd_infer import FrozenSSD
+    from .ssd_infer import FrozenSSD, onnx_graph
     from .ssd_vgg import load_detector
 
     model, config, meta, refiner = load_detector(checkpoint)
     h, w = config.image_hw
     frozen = FrozenSSD(model.float().eval(), config.image_hw, config.box_voting_iou)
     refine = Refine(refiner, config.image_hw) if refiner is not None else None
-
-    class _OneFrame(torch.nn.Module):
-        def __init__(self, net: FrozenSSD, refine: Refine | None):
-            super().__init__()
-            self.net = net
-            self.refine = refine
-
-        def forward(self, frames):
-            x = self.net.normalise(frames)
-            out = self.net.detect_normalised(x)[0]
-            if self.refine is not None:  # the second stage too (perception.refine)
-                out = self.refine.one(x, out)
-            return out["boxes"], out["scores"], out["labels"]
-
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        # the tracer warns that anchors become constants: right for a fixed input size
-        warnings.simplefilter("ignore")
-        torch.onnx.export(_OneFrame(frozen, refine), (torch.rand(1, h, w, 3) * 255,), buf,
-                          opset_version=17, input_names=["images"],
-                          output_names=["boxes", "scores", "labels"], dynamo=False)
-    out_path = write_bytes_atomic(out_path, buf.getvalue())
+    out_path = write_bytes_atomic(out_path, onnx_graph(frozen, refine))
     adapter = {
         "model": out_path.name,
         "classes": list(config.classes),

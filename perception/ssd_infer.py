@@ -31,12 +31,24 @@ lifts mAP@0.5 within 30 m by 0.007–0.010 on three sets of val worlds
 
 The weights are copied when it is built: later changes to the ``SSD`` do not
 reach it.
+
+:class:`OnnxSSD` runs the same modules (and the second stage, where there is
+one) as one ONNX graph in onnxruntime, which ``ssd-vgg`` does by default on a
+CPU: onnxruntime fuses each convolution with its ReLU and runs them in its own
+blocked layout. In one ``vantage bench detector`` run (2 threads, the
+two-stage detector) it took 30.3 ms a frame (p50) against PyTorch's 52.0, and
+36–40 ms in PyTorch's batches of 8 elsewhere, with the same detections to
+2e-4 px and 1e-4 in score (models/README.md, "onnxruntime").
 """
 
 from __future__ import annotations
 
 import copy
+import io
+import warnings
+from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
@@ -46,6 +58,9 @@ from torchvision.models.detection.ssd import SSD
 from torchvision.ops import boxes as box_ops
 
 from .anchors import box_iou
+
+if TYPE_CHECKING:
+    from .refine import Refine
 
 
 def fold_batchnorm(module: nn.Module) -> nn.Module:
@@ -157,3 +172,62 @@ def vote_boxes(kept: torch.Tensor, kept_labels: torch.Tensor, boxes: torch.Tenso
     weight = torch.where(near, scores[None, :], torch.zeros((), dtype=scores.dtype))
     return (weight @ boxes) / weight.sum(1, keepdim=True)
 
+
+class _OneFrame(nn.Module):
+    """One frame, ``[1, H, W, 3]`` RGB 0–255 float32, through ``net`` and then
+    ``refine`` (None: the first stage alone) -> ``(boxes, scores, labels)``."""
+
+    def __init__(self, net: FrozenSSD, refine: Refine | None):
+        super().__init__()
+        self.net = net
+        self.refine = refine
+
+    def forward(self, frames: torch.Tensor):
+        x = self.net.normalise(frames)
+        out = self.net.detect_normalised(x)[0]
+        if self.refine is not None:
+            out = self.refine.one(x, out)
+        return out["boxes"], out["scores"], out["labels"]
+
+
+def onnx_graph(net: FrozenSSD, refine: Refine | None) -> bytes:
+    """``net`` (then ``refine``) as an ONNX model: input ``images`` (one frame,
+    ``[1, H, W, 3]`` RGB 0–255 float32), outputs ``boxes`` (xyxy pixels),
+    ``scores`` (uncalibrated) and ``labels`` (from 1)."""
+    h, w = net.image_hw
+    # a random frame: the graph must not depend on which (tests/test_refine.py)
+    frame = torch.rand(1, h, w, 3, generator=torch.Generator().manual_seed(0)) * 255
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        # the tracer warns that anchors become constants: right for a fixed input size
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_OneFrame(net, refine), (frame.to(net.anchors.device),), buf,
+                          opset_version=17, input_names=["images"],
+                          output_names=["boxes", "scores", "labels"], dynamo=False)
+    return buf.getvalue()
+
+
+class OnnxSSD:
+    """``OnnxSSD(net, refine=None, threads=2)(frame: uint8 [H, W, 3]) ->
+    {"boxes", "scores", "labels"}`` (numpy), what ``refine(x, net(frames))``
+    gives for that one frame, run by onnxruntime on the CPU.
+
+    Its worker threads do not spin between frames (onnxruntime's
+    ``allow_spinning`` off): in the companion they share two cores with the
+    flight link, and on 50 frames the spin saved nothing measurable."""
+
+    def __init__(self, net: FrozenSSD, refine: Refine | None = None, threads: int = 2):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = max(1, int(threads))
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(onnx_graph(net, refine), opts,
+                                            providers=["CPUExecutionProvider"])
+        self.image_hw = net.image_hw
+
+    def __call__(self, frame: np.ndarray) -> dict[str, np.ndarray]:
+        boxes, scores, labels = self.session.run(
+            None, {"images": frame[None].astype(np.float32)})
+        return {"boxes": boxes, "scores": scores, "labels": labels}

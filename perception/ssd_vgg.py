@@ -20,6 +20,7 @@ into them (FPN's P2), for the smallest anchors.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -35,7 +36,7 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
 from .refine import BoxRefiner, Refine, refiner_blob, refiner_from_blob
-from .ssd_infer import FrozenSSD
+from .ssd_infer import FrozenSSD, OnnxSSD
 
 CHECKPOINT_FORMAT = "vantage-ssd-vgg/1"
 
@@ -356,16 +357,27 @@ class SSDVGGDetector(Detector):
     Where the checkpoint has a second stage (perception.refine; ``refiner=``
     for one in memory), its detections are refined by it, unless
     ``refine=False`` (the first stage alone).
+
+    ``backend``: ``"onnxruntime"`` runs both stages as one ONNX graph
+    (:class:`perception.ssd_infer.OnnxSSD`, traced here in a second or two),
+    ``"torch"`` in PyTorch; ``"auto"`` (the default) is onnxruntime on a CPU
+    and PyTorch on CUDA. ``self.backend`` says which it is.
     """
+
+    BACKENDS = ("auto", "onnxruntime", "torch")
 
     def __init__(self, checkpoint: str | Path | None = None, model: SSD | None = None,
                  config: SSDVGGConfig | None = None, device: str | None = None,
                  threads: int | None = 2, calibrate: bool = True,
-                 refiner: BoxRefiner | None = None, refine: bool = True):
+                 refiner: BoxRefiner | None = None, refine: bool = True,
+                 backend: str = "auto"):
         if (checkpoint is None) == (model is None):
             raise DetectorError("give exactly one of checkpoint= or model=")
         if checkpoint is not None and refiner is not None:
             raise DetectorError("refiner= goes with model=; a checkpoint brings its own")
+        if backend not in self.BACKENDS:
+            raise DetectorError(f"backend must be one of {', '.join(self.BACKENDS)}, "
+                                f"got {backend!r}")
         self.meta: dict = {}
         if checkpoint is not None:
             model, config, self.meta, refiner = load_detector(checkpoint)
@@ -379,6 +391,17 @@ class SSDVGGDetector(Detector):
         self.frozen = FrozenSSD(self.model, self.config.image_hw, self.config.box_voting_iou)
         self.refine = (Refine(refiner, self.config.image_hw).to(self.device)
                        if refiner is not None and refine else None)
+        if backend == "auto":
+            backend = ("onnxruntime" if self.device.type == "cpu"
+                       and importlib.util.find_spec("onnxruntime") else "torch")
+        if backend == "onnxruntime" and self.device.type != "cpu":
+            raise DetectorError(f"backend 'onnxruntime' runs on the CPU, not {self.device}")
+        if backend == "onnxruntime" and not importlib.util.find_spec("onnxruntime"):
+            raise DetectorError("backend 'onnxruntime': onnxruntime is not installed "
+                                "(it is in requirements.txt)")
+        self.backend = backend
+        self.onnx = (OnnxSSD(self.frozen, self.refine, threads or torch.get_num_threads())
+                     if backend == "onnxruntime" else None)
         cal = self.meta.get("calibration")
         if refiner is not None and not refine:  # the first stage's own calibration
             cal = (self.meta.get("refiner") or {}).get("first_stage_calibration")
@@ -393,15 +416,18 @@ class SSDVGGDetector(Detector):
             return []
         for im in images:
             validate_image(im, self.config.image_hw)
-        x = self.frozen.normalise(torch.from_numpy(np.stack(images)).to(self.device))
-        outputs = self.frozen.detect_normalised(x)
-        if self.refine is not None:
-            outputs = self.refine(x, outputs)
+        if self.onnx is not None:  # one frame at a time: faster than PyTorch's batches
+            outputs = [self.onnx(im) for im in images]
+        else:
+            x = self.frozen.normalise(torch.from_numpy(np.stack(images)).to(self.device))
+            outputs = self.frozen.detect_normalised(x)
+            if self.refine is not None:
+                outputs = self.refine(x, outputs)
+            outputs = [{k: v.cpu().numpy() for k, v in out.items()} for out in outputs]
         results = []
         for out in outputs:
-            boxes = out["boxes"].cpu().numpy()  # clipped to the frame by FrozenSSD
-            scores = out["scores"].cpu().numpy()
-            labels = out["labels"].cpu().numpy()
+            # clipped to the frame by FrozenSSD
+            boxes, scores, labels = out["boxes"], out["scores"], out["labels"]
             dets = [Detection(self.classes[int(lab) - 1], float(s),
                               tuple(float(c) for c in b))  # type: ignore[arg-type]
                     for b, s, lab in zip(boxes, scores, labels, strict=True)

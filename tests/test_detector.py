@@ -77,13 +77,18 @@ def test_registry_and_bad_inputs():
         x1, y1, x2, y2 = d.box_xyxy
         assert 0 <= x1 < x2 <= 420 and 0 <= y1 < y2 <= 240 and 0 <= d.score <= 1
     assert det.detect_batch([]) == []
+    with pytest.raises(DetectorError, match="backend must be one of auto, onnxruntime, torch"):
+        SSDVGGDetector(model=build_model(TINY).eval(), config=TINY, backend="tensorrt")
 
 
 @pytest.mark.parametrize("base", [TINY, replace(TINY, top_down=True), FINE],
                          ids=["plain", "top_down", "fine"])
 def test_frozen_ssd_gives_torchvision_ssd_detections(base):
     """detect() runs FrozenSSD (BatchNorm folded, channels-last, candidates-only
-    decoding): the boxes, scores and labels must be SSD.forward's in eval mode."""
+    decoding): the boxes, scores and labels must be SSD.forward's in eval mode.
+    (In PyTorch: an untrained net ties scores to 1e-6, and onnxruntime's float
+    rounding breaks NMS's ties otherwise. Its graph is checked against this
+    one on the shipped detector, in tests/test_refine.py.)"""
     torch.manual_seed(0)
     config = replace(base, box_voting_iou=None)
     model = build_model(config)
@@ -94,7 +99,7 @@ def test_frozen_ssd_gives_torchvision_ssd_detections(base):
             m.weight.data.uniform_(0.5, 1.5)
             m.bias.data.uniform_(-0.2, 0.2)
     model.eval()
-    det = SSDVGGDetector(model=model, config=config, calibrate=False)
+    det = SSDVGGDetector(model=model, config=config, calibrate=False, backend="torch")
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, (240, 420, 3), dtype=np.uint8) for _ in range(3)]
     frames[2].setflags(write=False)  # e.g. a decoded video buffer
@@ -206,6 +211,8 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
         det.meta["ece_after_in_sample"], abs=0.02)
     assert bench["map50"] == pytest.approx(rows["metrics"]["overall"]["map50"], abs=0.02)
     assert list(bench["map50_within_30m_by_world"]) == ["0"]  # the synthetic set: one world
+    # timed as it runs by default on a CPU, and in PyTorch beside it
+    assert bench["backend"] == "onnxruntime" and bench["torch_backend"]["fps"] > 0
     assert set(bench["map50_within_30m_per_class"]) <= {"car", "person"}
     fp = bench["confident_false_positives"]
     assert fp["scores"] == "calibrated" and fp["images"] == 3 and set(fp["car"]) == {"0.5", "0.9"}

@@ -304,39 +304,62 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "ssd_vgg.pt"
 
 
-@pytest.mark.skipif(not SHIPPED.exists(), reason="models/ssd_vgg.pt not built (make models)")
-def test_onnx_export_of_the_shipped_detector_on_frames_unlike_the_traced_one(tmp_path):
-    """The export traces one random frame. Frames with other counts of candidates
-    and boxes must run too: a top-k of the traced count, or an index of the
-    traced count of boxes, failed in onnxruntime on every real frame with
-    fewer than 200 candidates of a class or fewer boxes than the second stage
-    takes."""
+def _unlike_frames() -> dict[str, np.ndarray]:
+    """Frames with every count of detections: a tiny world's car and person
+    from near and far, and frames of nothing much."""
+    from worldkit import tiny_world_config
+
+    from flightsim.camera import CameraPose
+    from flightsim.world import World
+
+    car = {"kind": "car", "style": "saloon", "pos_ne_m": [10.0, 0.0], "yaw_deg": 90.0}
+    person = {"kind": "person", "pos_ne_m": [12.0, 4.0], "yaw_deg": 0.0}
+    frames = {}
+    with World(tiny_world_config([car, person]), seed=3) as world:
+        for eye in [(-5.0, -3.0, -6.0), (-25.0, 10.0, -12.0), (-40.0, -20.0, -10.0)]:
+            pose = CameraPose.look_at(eye, world.targets[0].center_ned_m)
+            frames[f"world from {eye}"] = world.render(pose, ground_truth=False).image
+    rng = np.random.default_rng(0)
+    frames["noise"] = rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8)
+    frames["grey"] = np.full((240, 420, 3), 128, dtype=np.uint8)
+    frames["black"] = np.zeros((240, 420, 3), dtype=np.uint8)
+    frames["sky over ground"] = np.concatenate(
+        [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),
+         rng.integers(60, 120, size=(120, 420, 3), dtype=np.uint8)])
+    return frames
+
+
+def test_shipped_detector_in_onnxruntime_detects_what_it_detects_in_pytorch(tmp_path):
+    """ssd-vgg's default backend on a CPU (its graph in onnxruntime) and the ONNX
+    export, against PyTorch. The graph is traced on one random frame; frames
+    with other counts of candidates and boxes must run too: a top-k of the
+    traced count, or an index of the traced count of boxes, failed in
+    onnxruntime on every real frame with fewer than 200 candidates of a class
+    or fewer boxes than the second stage takes."""
     from perception.onnx_detector import ONNXDetector, export_ssd_vgg
 
+    torch_det = SSDVGGDetector(checkpoint=SHIPPED, backend="torch")
+    ort_det = SSDVGGDetector(checkpoint=SHIPPED)
+    assert ort_det.backend == "onnxruntime"
     onnx_path = export_ssd_vgg(SHIPPED, tmp_path / "m.onnx")
-    torch_det = SSDVGGDetector(checkpoint=SHIPPED)
-    onnx_det = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
-    rng = np.random.default_rng(0)
-    frames = {
-        "noise": rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8),
-        "grey": np.full((240, 420, 3), 128, dtype=np.uint8),
-        "black": np.zeros((240, 420, 3), dtype=np.uint8),
-        "sky over ground": np.concatenate(
-            [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),
-             rng.integers(60, 120, size=(120, 420, 3), dtype=np.uint8)]),
-    }
-    counts = {name: len(torch_det.detect(im)) for name, im in frames.items()}
+    exported = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
+    frames = _unlike_frames()
+    want = {name: torch_det.detect(im) for name, im in frames.items()}
     # what makes the frames unlike each other (and unlike the traced one)
-    assert counts["grey"] == 0 and 0 < counts["black"] < torch_det.refine.config.max_boxes
-    assert len(set(counts.values())) == len(counts)
+    assert len(want["grey"]) == 0 and 0 < len(want["black"]) < torch_det.refine.config.max_boxes
+    assert len({len(d) for d in want.values()}) >= 5
+    near = want["world from (-5.0, -3.0, -6.0)"]
+    assert {d.label for d in near if d.score > 0.9} == {"car", "person"}
     for name, image in frames.items():
-        # boxes the calibration scores 0 tie: float rounding may settle their
-        # NMS either way (on the black frame, two boxes at 0.0 differ)
-        a, b = ([d for d in det.detect(image) if d.score > 1e-3] for det in (torch_det, onnx_det))
-        assert len(a) == len(b), name
-        for da, db in zip(a, b, strict=True):
-            assert da.label == db.label and abs(da.score - db.score) < 1e-3, name
-            assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2), name
+        for det in (ort_det, exported):
+            # boxes the calibration scores 0 tie: float rounding may settle their
+            # NMS either way (on the black frame, two boxes at 0.0 differ)
+            a = [d for d in want[name] if d.score > 1e-3]
+            b = [d for d in det.detect(image) if d.score > 1e-3]
+            assert len(a) == len(b), (name, det.name)
+            for da, db in zip(a, b, strict=True):
+                assert da.label == db.label and abs(da.score - db.score) < 1e-3, name
+                assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2), name
 
 
 def test_onnx_export_has_the_second_stage(tmp_path):
