@@ -175,3 +175,62 @@ def export_ssd_vgg(checkpoint: str | Path, out_path: str | Path) -> Path:
     }
     write_text_atomic(out_path.with_suffix(".yaml"), yaml.safe_dump(adapter, sort_keys=False))
     return out_path
+
+
+# ------------------------------------------------------------------ vantage export
+
+
+def setup(parser):
+    """``vantage export detector``: the ssd-vgg checkpoint as ONNX plus adapter."""
+    sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
+    p = sub.add_parser("detector", help="an ssd-vgg checkpoint as ONNX, with its adapter YAML",
+                       description="Write an ssd-vgg checkpoint as one ONNX graph (both "
+                                   "stages, for one 420×240 RGB frame as float32 0–255) and "
+                                   "<out>.yaml, the adapter the 'onnx' detector reads; then "
+                                   "check onnxruntime against PyTorch on a few frames.")
+    p.add_argument("--checkpoint", default="models/ssd_vgg.pt",
+                   help="the ssd-vgg checkpoint (default: %(default)s)")
+    p.add_argument("--out", required=True, help="the .onnx file to write")
+    return _run_export
+
+
+def _run_export(args) -> int:
+    out = Path(args.out)
+    if out.suffix != ".onnx":
+        raise DetectorError(f"--out {out}: name the .onnx file to write")
+    path = export_ssd_vgg(args.checkpoint, out)
+    worst = _parity(args.checkpoint, path)
+    print(f"wrote {path} and {path.with_suffix('.yaml')}: onnxruntime matches PyTorch on "
+          f"4 frames to {worst:.1e} px")
+    print(f"use it: perception.detection.create('onnx', adapter='{path.with_suffix('.yaml')}')")
+    return 0
+
+
+def _parity(checkpoint, onnx_path: Path) -> float:
+    """The largest box difference between the export (in onnxruntime) and the
+    checkpoint in PyTorch over four frames; DetectorError where they disagree."""
+    from .ssd_vgg import SSDVGGDetector
+
+    torch_det = SSDVGGDetector(checkpoint=checkpoint, backend="torch")
+    onnx_det = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
+    h, w = torch_det.config.image_hw
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (h, w, 3), dtype=np.uint8), np.zeros((h, w, 3), np.uint8),
+              np.full((h, w, 3), 128, np.uint8),
+              rng.integers(60, 200, (h, w, 3), dtype=np.uint8)]
+    worst = 0.0
+    for k, frame in enumerate(frames):
+        # scores the calibration sets to 0 tie, and float rounding may settle their NMS
+        # either way: those are left out
+        a = [d for d in torch_det.detect(frame) if d.score > 1e-3]
+        b = [d for d in onnx_det.detect(frame) if d.score > 1e-3]
+        if len(a) != len(b) or any(da.label != db.label or abs(da.score - db.score) > 1e-3
+                                   for da, db in zip(a, b, strict=False)):
+            raise DetectorError(f"{onnx_path}: onnxruntime's detections of test frame {k} "
+                                f"are not PyTorch's ({len(b)} against {len(a)})")
+        for da, db in zip(a, b, strict=True):
+            worst = max(worst, float(np.abs(np.subtract(da.box_xyxy, db.box_xyxy)).max()))
+    if worst > 0.05:
+        raise DetectorError(f"{onnx_path}: onnxruntime's boxes are {worst:.3f} px from "
+                            f"PyTorch's")
+    return worst

@@ -362,6 +362,22 @@ def test_shipped_detector_in_onnxruntime_detects_what_it_detects_in_pytorch(tmp_
                 assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2), name
 
 
+def test_vantage_export_detector_writes_the_graph_and_its_adapter(tmp_path, capsys):
+    from vantage.cli import main
+
+    out = tmp_path / "ssd_vgg.onnx"
+    assert main(["export", "detector", "--checkpoint", str(SHIPPED), "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert out.stat().st_size > 1_000_000
+    assert "label_offset: 1" in out.with_suffix(".yaml").read_text()
+    assert "onnxruntime matches PyTorch on 4 frames" in said
+    assert main(["export", "detector", "--out", str(tmp_path / "m.txt")]) == 2
+    assert "name the .onnx file" in capsys.readouterr().err
+    assert main(["export", "detector", "--checkpoint", str(tmp_path / "no.pt"),
+                 "--out", str(out)]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+
+
 def test_onnx_export_has_the_second_stage(tmp_path):
     from perception.onnx_detector import ONNXDetector, export_ssd_vgg
 

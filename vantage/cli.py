@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport|sitl)",
              "vantage.eval_cli:setup"),
     "train": ("train a model: vantage train detector | nav", "perception.cli:setup_train"),
+    "export": ("export a model: vantage export detector --out m.onnx (ONNX + adapter)",
+               "perception.onnx_detector:setup"),
     "companion": ("the onboard daemon: active perception over MAVLink",
                   "companion.daemon:setup"),
     "mission": ("check or fly a mission file (vantage mission check|run FILE)",
