@@ -9,8 +9,9 @@ read its outputs::
     outputs: {boxes: boxes, scores: scores, labels: labels, box_format: xyxy,
               normalized: false, label_offset: 1}
 
-:func:`export_ssd_vgg` writes our own ``ssd-vgg`` in that form, with its
-adapter file beside it (tests check onnxruntime against PyTorch).
+:func:`export_ssd_vgg` (``vantage export detector --out m.onnx``) writes our
+own ``ssd-vgg`` in that form, with its adapter file beside it (tests check
+onnxruntime against PyTorch).
 """
 
 from __future__ import annotations

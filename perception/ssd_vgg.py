@@ -7,7 +7,8 @@ for the coarser scales — but with a stride-2 stem and narrow widths so that
 it runs at ≥ 60 fps at the camera's 420×240 on two CPU threads. Losses
 (matching, hard-negative mining), anchors, NMS and post-processing are
 torchvision's; ``detect`` runs the trained network through
-:class:`perception.ssd_infer.FrozenSSD`, which gives the same detections faster.
+:class:`perception.ssd_infer.FrozenSSD`, which gives the same detections faster,
+and on a CPU runs that as one ONNX graph in onnxruntime (``backend``).
 
 Feature maps (for 240×420 input): stride 8 (30×53), 16 (15×27), 32 (8×14),
 64 (4×7), 128 (2×4). The stride-8 map sees a person at 60 m (~8 px tall). With
