@@ -225,7 +225,6 @@ class OnnxSSD:
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(onnx_graph(net, refine), opts,
                                             providers=["CPUExecutionProvider"])
-        self.image_hw = net.image_hw
 
     def __call__(self, frame: np.ndarray) -> dict[str, np.ndarray]:
         boxes, scores, labels = self.session.run(

@@ -392,12 +392,12 @@ class SSDVGGDetector(Detector):
         self.frozen = FrozenSSD(self.model, self.config.image_hw, self.config.box_voting_iou)
         self.refine = (Refine(refiner, self.config.image_hw).to(self.device)
                        if refiner is not None and refine else None)
+        have_ort = importlib.util.find_spec("onnxruntime") is not None
         if backend == "auto":
-            backend = ("onnxruntime" if self.device.type == "cpu"
-                       and importlib.util.find_spec("onnxruntime") else "torch")
+            backend = "onnxruntime" if self.device.type == "cpu" and have_ort else "torch"
         if backend == "onnxruntime" and self.device.type != "cpu":
             raise DetectorError(f"backend 'onnxruntime' runs on the CPU, not {self.device}")
-        if backend == "onnxruntime" and not importlib.util.find_spec("onnxruntime"):
+        if backend == "onnxruntime" and not have_ort:
             raise DetectorError("backend 'onnxruntime': onnxruntime is not installed "
                                 "(it is in requirements.txt)")
         self.backend = backend
