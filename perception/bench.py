@@ -14,6 +14,9 @@ A checkpoint with a second stage (perception.refine) is measured with it, and
 ``first_stage`` gives the same figures for its first stage alone, measured in
 the same run. ``backend`` is the one ``ssd-vgg`` runs by default (onnxruntime
 on a CPU); ``torch_backend`` times the same detector in PyTorch in the same run.
+``reference_resnet18_ms`` is the machine's yardstick, timed just before and after
+``fps``: eager ResNet-18 on a full frame, which issue 5 measured at about 77 ms
+when it set the 60 fps target (``perception.bench_nav.resnet18_reference``).
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
     """``data``: a ``vantage data detection`` folder whose val split measures
     quality; by default the dataset the checkpoint was trained on (its
     ``train_config.data``) where present, else the metadata's figures."""
+    from .bench_nav import call_ms, resnet18_reference
     from .calibration import expected_calibration_error
     from .coco import CocoDetectionDataset
     from .evaluate_detector import (
@@ -78,7 +82,12 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         rng = np.random.default_rng(0)
         images = [rng.integers(0, 255, (*det.config.image_hw, 3), dtype=np.uint8)
                   for _ in range(10)]
+    # the machine's speed, timed just before and after the detector: the VM's
+    # speed has varied threefold between spells (README, Benchmarks)
+    reference, n_ref = resnet18_reference(), min(10, frames)
+    ref_ms = call_ms(reference, images[0], n_ref, warmup=2)
     lat_ms = _latency_ms(det, images, frames)
+    ref_ms = np.concatenate([ref_ms, call_ms(reference, images[0], n_ref, warmup=0)])
     result = {
         "bench": "detector", "checkpoint": checkpoint,
         "checkpoint_bytes": Path(checkpoint).stat().st_size,
@@ -86,6 +95,9 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         "fps": round(1000.0 / float(np.median(lat_ms)), 1),
         "latency_ms": {"p50": round(float(np.percentile(lat_ms, 50)), 2),
                        "p95": round(float(np.percentile(lat_ms, 95)), 2)},
+        "reference_resnet18_ms": {"p50": round(float(np.percentile(ref_ms, 50)), 2),
+                                  "p95": round(float(np.percentile(ref_ms, 95)), 2),
+                                  "frames": len(ref_ms)},
         "second_stage": det.refine is not None,
         "backend": det.backend,
     }

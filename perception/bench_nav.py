@@ -21,8 +21,9 @@ import numpy as np
 import torch
 
 
-def _latency_ms(fn, image, frames: int) -> np.ndarray:
-    for _ in range(5):
+def call_ms(fn, image, frames: int, warmup: int = 5) -> np.ndarray:
+    """``fn(image)``'s wall time in ms, ``frames`` times after ``warmup`` calls."""
+    for _ in range(warmup):
         fn(image)
     lat = []
     for _ in range(frames):
@@ -35,6 +36,25 @@ def _latency_ms(fn, image, frames: int) -> np.ndarray:
 def _stats(lat_ms: np.ndarray) -> dict:
     return {"p50": round(float(np.percentile(lat_ms, 50)), 2),
             "p95": round(float(np.percentile(lat_ms, 95)), 2)}
+
+
+def resnet18_reference():
+    """``fn(image: uint8 [240, 420, 3])``: eager ResNet-18 (torchvision, untrained)
+    on the camera's full frame, tensor conversion included. Issue 5 measured
+    ResNet-18 at about 77 ms on this project's 2-core machine when it set its
+    targets, and the VM's quick spells since gave 74-78 ms (README,
+    Benchmarks): its time in a run says how fast the machine ran then."""
+    from torchvision.models import resnet18
+
+    from .navigation import to_tensor
+
+    net = resnet18(weights=None, num_classes=2).eval()
+
+    @torch.inference_mode()
+    def full_size(image):
+        return net(to_tensor([image]))
+
+    return full_size
 
 
 def manifold_throughput(checkpoint: str, workers: int = 2, rows: int = 8,
@@ -69,9 +89,7 @@ def manifold_throughput(checkpoint: str, workers: int = 2, rows: int = 8,
 def bench_nav(checkpoint: str = "models/nav_proposed.pt",
               detector_checkpoint: str = "models/ssd_vgg.pt", frames: int = 100,
               manifold_rows: int = 8) -> dict:
-    from torchvision.models import resnet18
-
-    from .navigation import ProposalNet, ProposalPolicy, to_tensor
+    from .navigation import ProposalNet, ProposalPolicy
     from .train_nav import load_policy
     from .viewpoints import LabelNormalizer
 
@@ -83,14 +101,8 @@ def bench_nav(checkpoint: str = "models/nav_proposed.pt",
     else:
         policy = ProposalPolicy(ProposalNet((120, 210)).eval(), LabelNormalizer())
         source = f"{checkpoint} missing: an untrained ProposalNet at 120x210 (same cost)"
-    lat = _latency_ms(policy.propose, image, frames)
-    full = resnet18(weights=None, num_classes=2).eval()
-
-    @torch.inference_mode()
-    def full_size(im):
-        return full(to_tensor([im]))
-
-    ref = _latency_ms(full_size, image, frames)
+    lat = call_ms(policy.propose, image, frames)
+    ref = call_ms(resnet18_reference(), image, frames)
     result = {"bench": "nav", "checkpoint": source,
               "internal_hw": list(policy.net.internal_hw) if policy.net.internal_hw else None,
               "threads": torch.get_num_threads(), "frames": frames,

@@ -213,6 +213,9 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert list(bench["map50_within_30m_by_world"]) == ["0"]  # the synthetic set: one world
     # timed as it runs by default on a CPU, and in PyTorch beside it
     assert bench["backend"] == "onnxruntime" and bench["torch_backend"]["fps"] > 0
+    # the machine's yardstick, timed before and after the detector
+    ref = bench["reference_resnet18_ms"]
+    assert ref["frames"] == 6 and 0 < ref["p50"] <= ref["p95"]
     assert set(bench["map50_within_30m_per_class"]) <= {"car", "person"}
     fp = bench["confident_false_positives"]
     assert fp["scores"] == "calibrated" and fp["images"] == 3 and set(fp["car"]) == {"0.5", "0.9"}

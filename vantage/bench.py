@@ -96,8 +96,8 @@ def run_all(names=None, out_dir: str = "bench", progress=print, isolate: bool = 
 HEADLINES = {
     "sim": ["rtf", "raw_jsbsim_rtf", "ratio", "rtf_mavlink"],
     "camera": ["render_fps", "rtf_camera", "frame_latency_ms.p50", "frame_latency_ms.p95"],
-    "detector": ["fps", "latency_ms.p50", "latency_ms.p95", "map50", "map", "ece_before",
-                 "ece_after"],
+    "detector": ["fps", "latency_ms.p50", "latency_ms.p95", "reference_resnet18_ms.p50",
+                 "map50", "map", "ece_before", "ece_after"],
     "nav": ["latency_ms.p50", "latency_ms.p95", "reference_full_size_ms.p50",
             "manifold_viewpoints_per_s", "manifold_76x65_projected_s"],
     "e2e": ["frame_to_setpoint_ms_p50", "frame_to_setpoint_ms_p95", "detector_hz",
