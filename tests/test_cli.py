@@ -23,7 +23,7 @@ def test_bench_sim_json_last_line():
     r = vantage("bench", "sim", "--json", "--seconds", "6", "--repeats", "1")
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout.strip().splitlines()[-1])
-    for key in ("physics_hz", "sim_s", "wall_s", "rtf", "raw_jsbsim_rtf", "ratio"):
+    for key in ("physics_hz", "sim_s", "wall_s", "rtf", "raw_jsbsim_rtf", "ratio", "cpu"):
         assert key in result
     assert result["physics_hz"] == 500 and result["sim_s"] == 6.0
     assert result["rtf"] > 1.0 and 0 < result["ratio"] < 2.0
@@ -81,10 +81,29 @@ def test_bench_all_writes_json_and_markdown_and_reports_failures(tmp_path, monke
     assert on_disk["results"].keys() == {"detector", "nav"} == combined["results"].keys()
     assert on_disk["results"]["detector"]["fps"] == 61.5
     assert "RuntimeError: no checkpoint" in on_disk["results"]["nav"]["error"]
-    assert "cores" in on_disk["machine"] and on_disk["date"]
+    assert "cores" in on_disk["machine"] and bench.cpu_name() in on_disk["machine"]
+    assert on_disk["date"]
     md = (tmp_path / "results.md").read_text()
     assert "| detector | fps 61.5, latency_ms.p50 16.2, latency_ms.p95 20 |" in md
     assert "| nav | **failed**: RuntimeError: no checkpoint |" in md
+
+
+def test_bench_names_the_cpu_with_its_family_and_model(tmp_path, monkeypatch):
+    import builtins
+
+    from vantage import bench
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\n"
+                       "model\t\t: 1\nmodel name\t: AMD EPYC\n\nprocessor\t: 1\n"
+                       "model name\t: Other\n")
+    real_open = builtins.open
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: real_open(
+        cpuinfo if f == "/proc/cpuinfo" else f, *a, **k))
+    assert bench.cpu_name() == "AMD EPYC (family 23, model 1)"
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: (_ for _ in ()).throw(
+        FileNotFoundError(f)) if f == "/proc/cpuinfo" else real_open(f, *a, **k))
+    assert bench.cpu_name()  # platform's name, where there is no /proc/cpuinfo
 
 
 def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path):

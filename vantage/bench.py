@@ -42,6 +42,29 @@ def setup(parser: argparse.ArgumentParser):
     return run
 
 
+def cpu_name() -> str:
+    """The processor as ``/proc/cpuinfo`` names it, with its x86 family and
+    model (a VM's "AMD EPYC" alone does not say which generation), else
+    ``platform.processor()``: every bench result carries it, because the same
+    code runs at very different speeds on the hosts a VM moves between."""
+    import platform
+
+    fields = {}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if not line.strip():
+                    break  # the first processor's block is enough
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
+    except OSError:
+        pass
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
+
+
 def _load(name: str):
     module_name, func = BENCHES[name][1].split(":")
     return getattr(importlib.import_module(module_name), func)
@@ -84,8 +107,8 @@ def run_all(names=None, out_dir: str = "bench", progress=print, isolate: bool = 
                              "traceback": traceback.format_exc(limit=3)}
         results[name]["bench_wall_s"] = round(time.perf_counter() - t0, 1)
     combined = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-                "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
-                           f"{platform.processor() or platform.platform()}",
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, {cpu_name()}, "
+                           f"{platform.platform()}",
                 "python": platform.python_version(), "results": results}
     write_text_atomic(os.path.join(out_dir, "results.json"), json.dumps(combined, indent=2) + "\n")
     write_text_atomic(os.path.join(out_dir, "results.md"), markdown(combined))
@@ -163,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise ValueError(f"bench {args.name} takes no --{unknown[0].replace('_', '-')}")
     result = bench(**kwargs)
+    result.setdefault("cpu", cpu_name())
     if not args.json:
         width = max(len(k) for k in result)
         for key, value in result.items():
