@@ -10,7 +10,9 @@ def setup_train(parser: argparse.ArgumentParser):
 
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
     for name, module, text in (
-        ("detector", train_detector, "train ssd-vgg on a COCO dataset (vantage data detection)"),
+        ("detector", train_detector, "train ssd-vgg on a COCO dataset (vantage data "
+                                     "detection); the defaults are the shipped first stage's "
+                                     "recipe"),
         ("refiner", train_refiner, "train ssd-vgg's second stage (perception.refine) on its "
                                    "own detections of the training worlds"),
         ("nav", train_nav, "train the navigation network or the classification baseline "

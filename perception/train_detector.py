@@ -54,14 +54,15 @@ ZOOM_KEEP = 0.5
 class TrainConfig(StrictModel):
     data: str = Field(description="dataset folder with train.json, val.json, images/")
     out: str = "models/ssd_vgg.pt"
-    epochs: int = Field(30, ge=1, le=1000)
+    epochs: int = Field(5, ge=1, le=1000)
     batch_size: int = Field(16, ge=1, le=256)
     lr: float = Field(2e-3, gt=0, le=1)
     weight_decay: float = Field(1e-4, ge=0)
     seed: int = 0
+    # the shipped detector's (models/README.md), as are epochs' default
     widths: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (
-        16, 24, 32, 48, 64)
-    extra_width: int = Field(64, ge=2, multiple_of=2,
+        16, 32, 48, 64, 96)
+    extra_width: int = Field(96, ge=2, multiple_of=2,
                              description="the auxiliary layers' width (their 1x1 convs take half)")
     top_down: bool = Field(True, description="FPN-style top-down path into the stride-8 map")
     fine_width: int = Field(0, ge=0, le=128, description=(
@@ -693,14 +694,23 @@ def recalibrate(checkpoint: str | Path, data: str | Path, kind: str, command: st
 
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--data", required=True, help="COCO dataset folder")
-    parser.add_argument("--out", default="models/ssd_vgg.pt")
-    parser.add_argument("--epochs", type=int, default=30)
-    parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--lr", type=float, default=2e-3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="models/ssd_vgg.pt",
+                        help="the checkpoint to write, its sidecar .json, .log.csv and plots "
+                             "beside it (default models/ssd_vgg.pt)")
+    parser.add_argument("--epochs", type=int, default=5,
+                        help="passes over the train split, one one-cycle schedule across them "
+                             "(default 5, the shipped detector's: 60 min on 2 cores, 18 Dec)")
+    parser.add_argument("--batch-size", type=int, default=16, help="images a step (default 16)")
+    parser.add_argument("--lr", type=float, default=2e-3,
+                        help="the one-cycle schedule's peak learning rate (default 0.002)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seeds the weights, the image order and the augmentation "
+                             "(default 0)")
     parser.add_argument("--init", default=None, help="warm start from this checkpoint")
     parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
-                        default="isotonic")
+                        default="isotonic",
+                        help="the score calibration, fitted on the val split's detections; "
+                             "its ECE is scored held out, world by world (default isotonic)")
     parser.add_argument("--anchors", choices=["fit", "torchvision"], default="fit",
                         help="fit: anchors in pixels fitted to the train boxes (default); "
                              "torchvision: SSD's scales x aspect ratios, relative to W and H")
@@ -714,11 +724,13 @@ def setup(parser: argparse.ArgumentParser):
                              "features plus the stride-8 map's) for the smallest anchors; "
                              "with --init, a five-map checkpoint grows it, --n-anchors then "
                              "counting the kept anchors too (default 0: none)")
-    parser.add_argument("--widths", type=int, nargs=5, default=[16, 24, 32, 48, 64],
+    parser.add_argument("--widths", type=int, nargs=5, default=[16, 32, 48, 64, 96],
                         metavar="W", help="channels of the stem, the stride-4 block, the "
-                        "stride-8 map, the stride-16 block and conv6/7 (default 16 24 32 48 64)")
-    parser.add_argument("--extra-width", type=int, default=64,
-                        help="channels of the stride-32, 64 and 128 maps (default 64)")
+                        "stride-8 map, the stride-16 block and conv6/7 (default 16 32 48 64 "
+                        "96, the shipped detector's; 16 24 32 48 64 before 18 Dec)")
+    parser.add_argument("--extra-width", type=int, default=96,
+                        help="channels of the stride-32, 64 and 128 maps (default 96; 64 "
+                             "before 18 Dec)")
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
     parser.add_argument("--match-topk", type=int, default=4, metavar="K",
