@@ -16,7 +16,11 @@ and val seeds never share a layout.
 
 Resumable: each image and its annotation shard are written atomically and
 skipped when present; the COCO files and the ``dataset.json`` sidecar are
-written at the end. Parallel: local worker processes (``--workers``).
+written at the end. Parallel: render jobs (25 images of one world) run in local
+worker processes (``--workers``, the default) or as Ray tasks (``--backend
+ray``, on a local instance or a cluster at ``--address``). Either way a job
+returns its images and records and this process writes them, so a cluster's
+workers need no shared disk, and both backends write the same dataset.
 """
 
 from __future__ import annotations
@@ -133,49 +137,85 @@ def annotate(shot, cfg: DetectionDatasetConfig) -> list[dict]:
 
 
 _WORLD_CACHE: dict = {}
+JOB_IMAGES = 25  # images a render job: one world load serves them
 
 
-def _render_job(job: tuple) -> int:
-    """Render images ``indices`` of world ``seed`` into ``out``; returns how many."""
+def _render_job(job: tuple) -> list[tuple[str, bytes, dict]]:
+    """Render images ``indices`` of world ``world_seed``: ``(name, PNG bytes,
+    record)`` each. Plain data in and out (a worker process or a Ray task); the
+    world's config travels in the job, so a cluster's workers need no file."""
     from PIL import Image
 
     from flightsim.world import World
+    from flightsim.worldconfig import WorldConfig
 
-    out, cfg_dict, split, world_seed, indices = job
+    world_dict, cfg_dict, split, world_seed, indices = job
     cfg = DetectionDatasetConfig.model_validate(cfg_dict)
-    key = (cfg.world, world_seed)
+    key = (json.dumps(world_dict, sort_keys=True), world_seed)
     if key not in _WORLD_CACHE:
         for w in _WORLD_CACHE.values():
             w.close()
         _WORLD_CACHE.clear()
-        _WORLD_CACHE[key] = World.load(cfg.world, seed=world_seed)
+        _WORLD_CACHE[key] = World(WorldConfig.model_validate(world_dict), seed=world_seed)
     world = _WORLD_CACHE[key]
-    out = Path(out)
-    done = 0
+    rendered = []
     for i in indices:
         name = f"{split}_w{world_seed}_{i:05d}"
-        shard = out / "shards" / f"{name}.json"
-        if shard.exists():
-            continue
         rng = np.random.default_rng([cfg.seed, world_seed, i])
         pose = sample_pose(world, cfg, rng)
         shot = world.render(pose)
         buf = io.BytesIO()
         Image.fromarray(shot.image).save(buf, format="PNG", compress_level=3)
-        write_bytes_atomic(out / "images" / f"{name}.png", buf.getvalue())
         record = {"file_name": f"{name}.png", "split": split, "world_seed": world_seed,
                   "width": shot.image.shape[1], "height": shot.image.shape[0],
                   "camera_pos_ned_m": list(pose.pos_ned_m), "annotations": annotate(shot, cfg)}
-        write_text_atomic(shard, json.dumps(record))  # last: marks the image done
-        done += 1
-    return done
+        rendered.append((name, buf.getvalue(), record))
+    return rendered
+
+
+def _write(out: Path, rendered: list[tuple[str, bytes, dict]]) -> int:
+    """A job's images and shards, each atomically; the shard last (it marks the
+    image done). Returns how many."""
+    for name, png, record in rendered:
+        write_bytes_atomic(out / "images" / f"{name}.png", png)
+        write_text_atomic(out / "shards" / f"{name}.json", json.dumps(record))
+    return len(rendered)
+
+
+def _render_ray(jobs: list[tuple], out: Path, workers: int, address: str | None, bar) -> None:
+    from vantage.cluster import completed, ray_session
+
+    with ray_session(address, workers) as ray:
+        task = ray.remote(num_cpus=1, max_retries=2)(_render_job)
+        refs = {task.remote(job): job for job in jobs}
+        failed = []
+        for ref, rendered, err in completed(ray, list(refs)):
+            if err is not None:
+                _, _, split, seed, indices = refs[ref]
+                failed.append(f"{split} world {seed}, images {indices[0]}-{indices[-1]}: "
+                              f"{type(err).__name__}: {err}")
+                continue
+            bar.update(_write(out, rendered))
+        if failed:  # what was rendered is kept: a rerun renders only the rest
+            raise RuntimeError(f"{len(failed)} of {len(jobs)} render jobs failed on Ray "
+                               f"(rerun to render just those); the first: {failed[0]}")
 
 
 def build(cfg: DetectionDatasetConfig, out: str | Path, workers: int = 2,
-          progress: bool = True, command: str | None = None) -> dict:
-    """Render (or finish rendering) the dataset into ``out``; write COCO + sidecar."""
+          progress: bool = True, command: str | None = None, backend: str = "local",
+          address: str | None = None) -> dict:
+    """Render (or finish rendering) the dataset into ``out``; write COCO + sidecar.
+
+    ``backend`` "local": ``workers`` processes (1: this one); "ray": Ray tasks, on
+    a local instance of ``workers`` CPUs or the cluster at ``address``."""
     from tqdm import tqdm
 
+    from flightsim.worldconfig import load_world_config
+
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend {backend!r}: local or ray")
+    if address and backend != "ray":
+        raise ValueError("a Ray address (--address) is for the ray backend (--backend ray)")
     out = Path(out)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(parents=True, exist_ok=True)
@@ -187,30 +227,32 @@ def build(cfg: DetectionDatasetConfig, out: str | Path, workers: int = 2,
                              "use another folder or the same config to resume")
     else:
         write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
-    chunk = 25
+    world_dict = load_world_config(cfg.world).model_dump(mode="json")
     jobs = []
     per_world = {"train": cfg.images_per_world, "val": cfg.val_images_per_world}
     for split, seeds in (("train", cfg.train_seeds), ("val", cfg.val_seeds)):
         for s in seeds:
-            for start in range(0, per_world[split], chunk):
-                idx = list(range(start, min(start + chunk, per_world[split])))
+            for start in range(0, per_world[split], JOB_IMAGES):
+                idx = list(range(start, min(start + JOB_IMAGES, per_world[split])))
                 todo = [i for i in idx
                         if not (out / "shards" / f"{split}_w{s}_{i:05d}.json").exists()]
                 if todo:
-                    jobs.append((str(out), cfg_json, split, s, todo))
+                    jobs.append((world_dict, cfg_json, split, s, todo))
     total = (cfg.images_per_world * len(cfg.train_seeds)
              + cfg.val_images_per_world * len(cfg.val_seeds))
     remaining = sum(len(j[4]) for j in jobs)
     bar = tqdm(total=total, initial=total - remaining, desc="render", unit="img",
                disable=not progress)
-    if workers <= 1:
+    if jobs and backend == "ray":
+        _render_ray(jobs, out, workers, address, bar)
+    elif workers <= 1 or not jobs:
         for job in jobs:
-            bar.update(_render_job(job))
+            bar.update(_write(out, _render_job(job)))
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(workers, maxtasksperchild=40) as pool:
-            for n in pool.imap_unordered(_render_job, jobs):
-                bar.update(n)
+            for rendered in pool.imap_unordered(_render_job, jobs):
+                bar.update(_write(out, rendered))
     bar.close()
     return finalize(cfg, out, command)
 
@@ -250,13 +292,28 @@ def finalize(cfg: DetectionDatasetConfig, out: Path, command: str | None) -> dic
 
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("what", choices=["detection"], help="which dataset")
-    parser.add_argument("--out", default="data/detection", help="dataset folder")
-    parser.add_argument("--config", default=None, help="YAML DetectionDatasetConfig")
-    parser.add_argument("--images-per-world", type=int, default=None, help="train worlds")
-    parser.add_argument("--val-images-per-world", type=int, default=None)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--out", default="data/detection",
+                        help="dataset folder (default data/detection); a folder already "
+                             "holding part of this dataset is finished, not started again")
+    parser.add_argument("--config", default=None,
+                        help="YAML DetectionDatasetConfig (configs/detection/*.yaml; default: "
+                             "its defaults, four train worlds and two val worlds)")
+    parser.add_argument("--images-per-world", type=int, default=None,
+                        help="images of each train world (default: the config's)")
+    parser.add_argument("--val-images-per-world", type=int, default=None,
+                        help="images of each val world (default: the config's)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="render processes (default 2; 1: this process); with --backend "
+                             "ray and no --address, the CPUs of the local Ray instance")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local worker processes (default), or Ray tasks")
+    parser.add_argument("--address", default=None,
+                        help="Ray cluster address (--backend ray; default: a local Ray "
+                             "instance); this checkout is shipped to the workers, and what "
+                             "they render comes back here")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="the viewpoint sampling's seed (default: the config's)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping
@@ -271,7 +328,8 @@ def setup(parser: argparse.ArgumentParser):
         if args.workers < 1:
             raise ValueError("--workers must be >= 1")
         result = build(cfg, args.out, workers=args.workers, progress=not args.no_progress,
-                       command="vantage " + " ".join(sys.argv[1:]))
+                       command="vantage " + " ".join(sys.argv[1:]), backend=args.backend,
+                       address=args.address)
         print(json.dumps(result["stats"]))
         return 0
 

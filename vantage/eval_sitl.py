@@ -355,43 +355,22 @@ def _guarded(job: dict, out: str) -> dict:
 
 
 def _run_ray(jobs: list[dict], cfg: SitlEvalConfig, out: Path, progress=None) -> list[dict]:
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--backend ray needs Ray: pip install -r requirements-dev.txt "
-                           "(ray is pinned there)") from None
-    started = not ray.is_initialized()
-    if started:
-        if cfg.ray_address:
-            # a cluster: ship this checkout (not the venv, data or outputs) to the workers
-            from vantage.procs import REPO
+    from vantage.cluster import completed, ray_session
 
-            ray.init(address=cfg.ray_address, log_to_driver=False, runtime_env={
-                "working_dir": str(REPO),
-                "excludes": [".venv", "data", "out", ".git", "bench", "docs"]})
-        else:
-            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
-    try:
+    with ray_session(cfg.ray_address, cfg.workers) as ray:
         task = ray.remote(num_cpus=1, max_retries=0)(_guarded)
         # a cluster's workers write into their own checkout; the records come back
         where = "out/eval_sitl" if cfg.ray_address else str(out)
         by_id = {job["id"]: job for job in jobs}
         refs = {task.remote(job, where): job["id"] for job in jobs}
         results: dict[str, dict] = {}
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            try:
-                res = ray.get(done[0])
-            except Exception as err:  # noqa: BLE001 - a worker died: the job failed
-                res = _failed(by_id[refs[done[0]]], f"Ray task failed: {err}")
-            results[refs[done[0]]] = res
+        for ref, res, err in completed(ray, list(refs)):
+            if err is not None:  # a worker died: the job failed
+                res = _failed(by_id[refs[ref]], f"Ray task failed: {err}")
+            results[refs[ref]] = res
             if progress is not None:
                 progress(res)
         return [results[j["id"]] for j in jobs]
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # ------------------------------------------------------------ the evaluation
