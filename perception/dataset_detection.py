@@ -216,6 +216,7 @@ def build(cfg: DetectionDatasetConfig, out: str | Path, workers: int = 2,
         raise ValueError(f"backend {backend!r}: local or ray")
     if address and backend != "ray":
         raise ValueError("a Ray address (--address) is for the ray backend (--backend ray)")
+    world_dict = load_world_config(cfg.world).model_dump(mode="json")  # before any file
     out = Path(out)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(parents=True, exist_ok=True)
@@ -227,7 +228,6 @@ def build(cfg: DetectionDatasetConfig, out: str | Path, workers: int = 2,
                              "use another folder or the same config to resume")
     else:
         write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
-    world_dict = load_world_config(cfg.world).model_dump(mode="json")
     jobs = []
     per_world = {"train": cfg.images_per_world, "val": cfg.val_images_per_world}
     for split, seeds in (("train", cfg.train_seeds), ("val", cfg.val_seeds)):

@@ -77,6 +77,7 @@ def test_build_writes_coco_resumes_after_a_kill_and_refuses_another_config(tmp_p
     from pycocotools.coco import COCO
 
     from perception import dataset_detection as dd
+    from vantage.configfile import ConfigError
 
     cfg, out = _tiny_config(tmp_path), tmp_path / "ds"
     sidecar = dd.build(cfg, out, workers=1, progress=False, command="test")
@@ -108,6 +109,9 @@ def test_build_writes_coco_resumes_after_a_kill_and_refuses_another_config(tmp_p
         dd.build(cfg.model_copy(update={"seed": 1}), out, workers=1, progress=False)
     with pytest.raises(ValueError, match="--backend ray"):
         dd.build(cfg, out, progress=False, address="127.0.0.1:6379")
+    with pytest.raises(ConfigError, match="nosuch"):  # a wrong world: no folder left behind
+        dd.build(cfg.model_copy(update={"world": "nosuch"}), tmp_path / "none", progress=False)
+    assert not (tmp_path / "none").exists()
 
 
 @pytest.mark.slow
