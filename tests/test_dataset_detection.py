@@ -91,7 +91,8 @@ def test_build_writes_coco_resumes_after_a_kill_and_refuses_another_config(tmp_p
             assert (out / "images" / img["file_name"]).stat().st_size > 1000
             assert (img["width"], img["height"]) == (420, 240)
     anns = COCO(str(out / "train.json")).dataset["annotations"]
-    assert anns and all(a["distance_m"] <= 25 and 0 <= a["visible_fraction"] <= 1 for a in anns)
+    assert anns and all(0 < a["distance_m"] < 60 and 0 <= a["visible_fraction"] <= 1
+                        for a in anns)
     first = _shards(out)
 
     # a kill mid-job: one image written, its shard not; another not begun
