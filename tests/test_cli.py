@@ -101,8 +101,12 @@ def test_bench_names_the_cpu_with_its_family_and_model(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "open", lambda f, *a, **k: real_open(
         cpuinfo if f == "/proc/cpuinfo" else f, *a, **k))
     assert bench.cpu_name() == "AMD EPYC (family 23, model 1)"
-    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: (_ for _ in ()).throw(
-        FileNotFoundError(f)) if f == "/proc/cpuinfo" else real_open(f, *a, **k))
+    def no_cpuinfo(f, *a, **k):
+        if f == "/proc/cpuinfo":
+            raise FileNotFoundError(f)
+        return real_open(f, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", no_cpuinfo)
     assert bench.cpu_name()  # platform's name, where there is no /proc/cpuinfo
 
 

@@ -154,8 +154,11 @@ def test_a_failed_ray_task_is_reported_and_the_other_jobs_are_kept(tmp_path, mon
         def get(self, ref):
             return ref.run(ref.job)
 
-    monkeypatch.setattr(cluster, "ray_session", contextmanager(lambda address, cpus: (
-        yield FakeRay())))
+    @contextmanager
+    def fake_session(address, num_cpus):
+        yield FakeRay()
+
+    monkeypatch.setattr(cluster, "ray_session", fake_session)
     real = dd._render_job
 
     def render(job):
