@@ -238,8 +238,20 @@ def _build_parallel(cfg, cfg_json, grid, todo, workers, bar) -> None:
 
 
 def load_target(path: str | Path) -> dict:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    """One target's manifold file; a damaged one is a ``ValueError`` naming it."""
+    from vantage.artifacts import error_line
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            m = {k: z[k] for k in z.files}
+    except Exception as err:  # zipfile, numpy and the OS each raise their own kinds
+        raise ValueError(f"{path}: not a readable manifold target ({type(err).__name__}: "
+                         f"{error_line(err)}); delete it and run vantage manifold build "
+                         "again to remake it") from None
+    missing = {"confidence", "visible_pixels", "angles_rad", "radii_m"} - set(m)
+    if missing:
+        raise ValueError(f"{path}: not a manifold target (no {', '.join(sorted(missing))})")
+    return m
 
 
 def plot_polar(m: dict, path: str | Path, threshold: float = 0.9) -> Path:

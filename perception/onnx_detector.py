@@ -23,6 +23,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from vantage.artifacts import error_line
 from vantage.configfile import StrictModel, load_yaml
 
 from .detection import Detection, Detector, DetectorError, register, validate_image
@@ -82,7 +83,7 @@ class ONNXDetector(Detector):
                                                 providers=ort.get_available_providers())
         except Exception as err:
             raise DetectorError(f"{model_path}: onnxruntime cannot load it "
-                                f"({str(err).splitlines()[0][:160]})") from None
+                                f"({error_line(err)})") from None
         names = {o.name for o in self.session.get_outputs()}
         out = adapter.outputs
         for want in (out.boxes, out.scores, out.labels):

@@ -35,6 +35,8 @@ from torchvision.models.detection.anchor_utils import DefaultBoxGenerator
 from torchvision.models.detection.ssd import SSD, SSDHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
+from vantage.artifacts import UnreadableFile, error_line, load_torch_file
+
 from .detection import Detection, Detector, DetectorError, register, validate_image
 from .refine import BoxRefiner, Refine, refiner_blob, refiner_from_blob
 from .ssd_infer import FrozenSSD, OnnxSSD
@@ -303,10 +305,9 @@ def load_detector(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict, BoxRefiner
     if not path.is_file():
         raise DetectorError(f"{path}: no such checkpoint")
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many kinds for a corrupt file
-        raise DetectorError(f"{path}: not a readable checkpoint ({type(err).__name__}: "
-                            f"{str(err).splitlines()[0][:120]})") from None
+        blob = load_torch_file(path)
+    except UnreadableFile as err:
+        raise DetectorError(f"{path}: not a readable checkpoint ({err})") from None
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
         got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise DetectorError(f"{path}: not an ssd-vgg checkpoint (format {got!r}, "
@@ -318,7 +319,7 @@ def load_detector(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict, BoxRefiner
                  for k, v in blob["state_dict"].items()}
         model.load_state_dict(state, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
-        first = str(err).splitlines()[0][:160]
+        first = error_line(err)
         raise DetectorError(f"{path}: checkpoint does not match the ssd-vgg architecture "
                             f"({first})") from None
     refiner = None
@@ -326,7 +327,7 @@ def load_detector(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict, BoxRefiner
         try:
             refiner = refiner_from_blob(blob["refiner"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
-            first = str(err).splitlines()[0][:160]
+            first = error_line(err)
             raise DetectorError(f"{path}: its refiner does not match the refiner "
                                 f"architecture ({first})") from None
         if tuple(refiner.config.classes) != tuple(config.classes):

@@ -33,7 +33,13 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.artifacts import (
+    UnreadableFile,
+    error_line,
+    load_torch_file,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 from vantage.configfile import StrictModel
 
 from .manifold import load_target, viewpoint_pose
@@ -250,9 +256,9 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     state_path = _state_path(out)
     if state_path.exists():
         try:
-            st = torch.load(state_path, map_location="cpu", weights_only=True)
-        except Exception as err:
-            raise ValueError(f"{state_path}: unreadable training state ({type(err).__name__}); "
+            st = load_torch_file(state_path)
+        except UnreadableFile as err:
+            raise ValueError(f"{state_path}: unreadable training state ({err}); "
                              "delete it to start over") from None
         if st.get("config") != cfg_json:
             raise ValueError(f"{state_path}: a training state for a different config; "
@@ -367,11 +373,14 @@ def load_normalizer(path: str | Path | None) -> LabelNormalizer:
     from .detection import DetectorError
 
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        blob = load_torch_file(path)
+    except UnreadableFile as err:
+        raise DetectorError(f"{path}: not a readable navigation checkpoint ({err})") from None
+    try:
         return LabelNormalizer(**blob["normalizer"])
     except Exception as err:
         raise DetectorError(f"{path}: no label range readable from this navigation "
-                            f"checkpoint ({type(err).__name__})") from None
+                            f"checkpoint ({type(err).__name__}: {error_line(err)})") from None
 
 
 def load_policy(path: str | Path, device: str = "cpu"):
@@ -381,10 +390,9 @@ def load_policy(path: str | Path, device: str = "cpu"):
 
     path = Path(path)
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise DetectorError(f"{path}: not a readable navigation checkpoint "
-                            f"({type(err).__name__})") from None
+        blob = load_torch_file(path)
+    except UnreadableFile as err:
+        raise DetectorError(f"{path}: not a readable navigation checkpoint ({err})") from None
     if not isinstance(blob, dict) or blob.get("format") != NAV_FORMAT:
         raise DetectorError(f"{path}: not a navigation checkpoint (expected {NAV_FORMAT})")
     state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}

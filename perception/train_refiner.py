@@ -37,7 +37,7 @@ from pydantic import Field
 from torch import nn
 from torchvision.models.detection._utils import BoxCoder
 
-from vantage.artifacts import write_bytes_atomic
+from vantage.artifacts import UnreadableFile, error_line, load_torch_file, write_bytes_atomic
 from vantage.configfile import StrictModel
 
 from .anchors import box_iou
@@ -242,10 +242,16 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     detector_sha = file_sha256(cfg.detector)
     dets = None
     if dets_path.exists():
-        with np.load(dets_path) as f:
-            dets = {k: f[k] for k in f.files}
-        if (dets["index"].tolist() != indices or "detector_sha256" not in dets
-                or str(dets["detector_sha256"]) != detector_sha):
+        try:
+            with np.load(dets_path) as f:
+                dets = {k: f[k] for k in f.files}
+        except Exception as err:  # a cache: a damaged one is made again, never trusted
+            print(f"{dets_path}: unreadable ({type(err).__name__}: {error_line(err)}); "
+                  "detecting again", file=sys.stderr)
+        if dets is not None and (dets.get("index") is None
+                                 or dets["index"].tolist() != indices
+                                 or "detector_sha256" not in dets
+                                 or str(dets["detector_sha256"]) != detector_sha):
             dets = None  # another detector, image step or dataset: detect again
     if dets is None:
         dets = detect_split(model, model_cfg, train_set, indices, cfg.max_boxes, progress)
@@ -268,8 +274,13 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     key = json.dumps({**cfg.model_dump(exclude={"threads", "out"}), "detector": detector_sha},
                      sort_keys=True, default=str)
     log, epoch0 = [], 0
-    st = (torch.load(state_path, map_location="cpu", weights_only=True)
-          if state_path.exists() else None)
+    st = None
+    if state_path.exists():
+        try:
+            st = load_torch_file(state_path)
+        except UnreadableFile as err:
+            raise ValueError(f"{state_path}: unreadable training state ({err}); "
+                             "delete it to start over") from None
     if st is not None and st.get("key") != key:
         print(f"{state_path}: made for another recipe or detector; training afresh",
               file=sys.stderr)

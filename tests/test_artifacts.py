@@ -3,7 +3,14 @@ import stat
 
 import pytest
 
-from vantage.artifacts import write_bytes_atomic, write_text_atomic
+from vantage.artifacts import (
+    UnreadableFile,
+    error_line,
+    load_torch_file,
+    torch_file_problem,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 
 
 def test_atomic_write_replaces_whole_file_with_normal_permissions(tmp_path):
@@ -27,3 +34,69 @@ def test_failed_write_leaves_old_file_and_no_temp(tmp_path, monkeypatch):
         write_bytes_atomic(p, b"new")
     assert p.read_text() == "old"
     assert [f.name for f in tmp_path.iterdir()] == ["x.bin"]
+
+
+def _load_problem(path):
+    import torch
+
+    try:
+        torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        return torch_file_problem(path, err)
+    raise AssertionError(f"{path} loaded")
+
+
+def test_torch_file_problem_says_what_is_wrong_with_the_file(tmp_path):
+    import fractions
+    import pickle
+
+    import torch
+
+    good = tmp_path / "good.pt"
+    torch.save({"w": torch.arange(1000.0)}, good)
+    data = good.read_bytes()
+    cases = {
+        "empty.pt": (b"", "the file is empty"),
+        "cut.pt": (data[:len(data) // 2], f"truncated: a zip archive with no end "
+                                           f"({len(data) // 2:,} bytes)"),
+        "text.pt": (b"not a checkpoint at all", "not a PyTorch file"),
+        "plain.pkl": (pickle.dumps({"x": 1}), "a pickle, not a PyTorch checkpoint"),
+    }
+    for name, (content, want) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        assert _load_problem(tmp_path / name).startswith(want), name
+    objects = tmp_path / "objects.pt"
+    torch.save({"f": fractions.Fraction(1, 3)}, objects)
+    assert _load_problem(objects) == ("it holds a Python object (fractions.Fraction) besides "
+                                      "tensors and plain data, which is never loaded")
+    # the archive is whole but its pickle is not (torch reads that as a refused
+    # class with a name of garbage, or an opcode it does not know)
+    for offset in (40, 60):
+        start = data.index(b"data.pkl") + offset
+        damaged = tmp_path / f"damaged{offset}.pt"
+        damaged.write_bytes(data[:start] + b"\x00" * 16 + data[start + 16:])
+        assert _load_problem(damaged) == "a damaged zip archive: its pickle is unreadable"
+
+
+def test_error_line_names_the_type_of_a_message_less_error():
+    assert error_line(EOFError()) == "EOFError"
+    assert error_line(ValueError("first\nsecond")) == "first"
+    assert error_line(ValueError("x" * 500), limit=10) == "x" * 10
+
+
+def test_load_torch_file_refuses_a_flipped_bit_that_torch_would_load(tmp_path):
+    import torch
+
+    good = tmp_path / "good.pt"
+    torch.save({"w": torch.arange(1000.0)}, good)
+    assert torch.equal(load_torch_file(good)["w"], torch.arange(1000.0))
+    data = bytearray(good.read_bytes())
+    data[data.index(b"data/0") + 200] ^= 0x01  # one bit of the stored tensor
+    flipped = tmp_path / "flipped.pt"
+    flipped.write_bytes(bytes(data))
+    assert not torch.equal(torch.load(flipped, weights_only=True)["w"], torch.arange(1000.0))
+    with pytest.raises(UnreadableFile, match=r"^damaged: \S*data/0 fails its CRC check$"):
+        load_torch_file(flipped)
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with pytest.raises(UnreadableFile, match="^the file is empty$"):
+        load_torch_file(tmp_path / "empty.pt")

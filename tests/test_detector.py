@@ -202,6 +202,12 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     # resume: a finished state resumes to nothing new and gives the same model
     result2 = train(cfg, progress=False, command="test")
     assert result2["metrics"] == result["metrics"]
+    # a damaged state is one clear error naming it, not a traceback from torch
+    state = out.with_suffix(".state.pt")
+    state.write_bytes(b"")
+    with pytest.raises(ValueError, match=r"\.state\.pt: unreadable training state \(the file is "
+                                         r"empty\); delete it"):
+        train(cfg, progress=False)
     # bench detector --data: the shipped calibration's own error on that set; on
     # the val split it was fitted on, that is the in-sample error training saw
     from perception.bench import bench_detector
@@ -628,8 +634,13 @@ def test_train_images_cache_and_resize(tmp_path):
 def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint at all")
-    with pytest.raises(DetectorError, match=r"bad\.pt: not a readable checkpoint"):
+    with pytest.raises(DetectorError, match=r"bad\.pt: not a readable checkpoint \(not a PyTorch"):
         SSDVGGDetector(checkpoint=bad)
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")  # torch raises an EOFError with no message for it
+    with pytest.raises(DetectorError, match=r"empty\.pt: not a readable checkpoint \(the file is "
+                                            r"empty\)"):
+        SSDVGGDetector(checkpoint=empty)
     other = tmp_path / "other.pt"
     torch.save({"format": "something-else"}, other)
     with pytest.raises(DetectorError, match="not an ssd-vgg checkpoint"):
@@ -642,6 +653,10 @@ def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
     torch.save(blob, mismatched)
     with pytest.raises(DetectorError, match="does not match the ssd-vgg architecture"):
         SSDVGGDetector(checkpoint=mismatched)
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(ok.read_bytes()[:len(ok.read_bytes()) // 2])  # a copy that stopped halfway
+    with pytest.raises(DetectorError, match=r"cut\.pt: not a readable checkpoint \(truncated"):
+        SSDVGGDetector(checkpoint=cut)
     with pytest.raises(DetectorError, match="no such checkpoint"):
         SSDVGGDetector(checkpoint=tmp_path / "missing.pt")
 

@@ -95,6 +95,16 @@ def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
     assert plot_label_mapping(m, tmp_path / "l.png").stat().st_size > 10_000
     world.close()
     assert np.all(m["visible_pixels"][0] > 0)
+    # a damaged target file is one error naming it and saying how to remake it
+    target = out / "targets" / "w0_t0.npz"
+    target.write_bytes(target.read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"w0_t0\.npz: not a readable manifold target "
+                                         r"\(.*\); delete it and run vantage manifold build"):
+        load_target(target)
+    np.savez(target, confidence=conf)
+    with pytest.raises(ValueError, match=r"w0_t0\.npz: not a manifold target \(no angles_rad, "
+                                         r"radii_m, visible_pixels\)"):
+        load_target(target)
 
 
 def _fake_manifold(folder, seeds, cfg):

@@ -169,7 +169,16 @@ def test_baselines_take_the_proposed_networks_range(tmp_path):
     r, t = load_policy(tmp_path, "random", seed=2).propose(image)
     assert abs(r) <= 1.5 and abs(t) <= 30.0
     assert build_policy("approach", None, 0).propose(image) == (0.0, -56.0)  # default range
+    good = (tmp_path / "nav_proposed.pt").read_bytes()
     (tmp_path / "nav_proposed.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(DetectorError, match=r"nav_proposed.pt: not a readable navigation "
+                                            r"checkpoint \(not a PyTorch file"):
+        load_policy(tmp_path, "approach")
+    (tmp_path / "nav_proposed.pt").write_bytes(good[:len(good) // 3])  # a copy cut short
+    with pytest.raises(DetectorError, match=r"nav_proposed.pt: not a readable navigation "
+                                            r"checkpoint \(truncated"):
+        load_policy(tmp_path, "proposed")
+    torch.save({"format": NAV_FORMAT}, tmp_path / "nav_proposed.pt")
     with pytest.raises(DetectorError, match="nav_proposed.pt: no label range readable"):
         load_policy(tmp_path, "approach")
 

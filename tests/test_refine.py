@@ -250,6 +250,22 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     assert out.with_suffix(".refiner-dets.npz").exists() and not out.exists()
     state = torch.load(out.with_suffix(".refiner-state.pt"), weights_only=True)
     assert state["epoch"] == 2
+    # a damaged cache of detections is detected again, never trusted
+    dets_file = out.with_suffix(".refiner-dets.npz")
+    state_file = out.with_suffix(".refiner-state.pt")
+    kept_dets, kept_state = dets_file.read_bytes(), state_file.read_bytes()
+    dets_file.write_bytes(kept_dets[:50])
+    with monkeypatch.context() as m:
+        m.setattr(tr, "detect_split", killed)
+        with pytest.raises(Killed):
+            train_refiner(cfg, progress=False)
+    dets_file.write_bytes(kept_dets)
+    # a damaged training state is one clear error, and it is left for the user
+    state_file.write_bytes(kept_state[:100])
+    with pytest.raises(ValueError, match=r"refiner-state\.pt: unreadable training state "
+                                         r"\(truncated: .*\); delete it to start over"):
+        train_refiner(cfg, progress=False)
+    state_file.write_bytes(kept_state)
     # and resumed: no detecting again, no epoch again
     with monkeypatch.context() as m:
         m.setattr(tr, "detect_split", killed)
