@@ -142,6 +142,12 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                              "a .tlog)")
     parser.add_argument("--video", type=int, default=5600, help="UDP port of the camera stream")
     parser.add_argument("--models", default="models", help="folder with ssd_vgg.pt, nav_*.pt")
+    parser.add_argument("--detector", default="ssd-vgg",
+                        help="the detector: ssd-vgg (default: MODELS/ssd_vgg.pt), onnx (your "
+                             "own model, through its adapter YAML), hog-person (OpenCV's)")
+    parser.add_argument("--detector-file", default=None,
+                        help="its file: an ssd-vgg checkpoint or an onnx adapter YAML (vantage "
+                             "export detector writes one); hog-person takes none")
     parser.add_argument("--signing-key", type=Path, default=None,
                         help="MAVLink 2 signing key file (as vantage sim --signing-key)")
     parser.add_argument("--out", type=Path, default=None,
@@ -181,12 +187,16 @@ def run_folder(out: Path | None, name: str) -> Path:
 
 def serve(args, mission=None) -> int:
     """Shared by ``vantage companion`` and ``vantage mission run``."""
-    from .models import load_detector, load_policy
+    from .models import check_labels, load_detector, load_policy
 
     threads = getattr(args, "threads", None) or default_threads()
     if threads < 1:
         raise ValueError(f"--threads must be >= 1, got {threads}")
-    detector = load_detector(args.models, threads=threads)
+    detector = load_detector(args.models, threads=threads,
+                             name=getattr(args, "detector", "ssd-vgg"),
+                             path=getattr(args, "detector_file", None))
+    check_labels(detector, [getattr(args, "label", "car")] if mission is None else
+                 [s.label for k, s in mission.steps if hasattr(s, "label")])
     policies: dict[str, object] = {}
 
     def policy_for(name: str):

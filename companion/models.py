@@ -21,15 +21,28 @@ class ModelMissing(CompanionError):
         super().__init__(f"{path} is missing; make it with: {how}")
 
 
-def load_detector(models_dir: str | Path, threads: int | None = None):
-    """The shipped detector; ``threads`` sets torch's CPU threads (the navigation
-    network, in this process too, uses the same setting)."""
-    from perception.detection import create
+def load_detector(models_dir: str | Path, threads: int | None = None, name: str = "ssd-vgg",
+                  path: str | Path | None = None):
+    """The shipped detector, or detector ``name`` from its own file ``path``
+    (perception.detection.from_file: an ``onnx`` adapter YAML, another ``ssd-vgg``
+    checkpoint; ``hog-person`` takes none). ``threads`` sets its CPU threads (the
+    navigation network, in this process too, uses the same setting)."""
+    from perception.detection import from_file
 
-    path = Path(models_dir) / DETECTOR_FILE
-    if not path.exists():
-        raise ModelMissing(path, MAKE_DETECTOR)
-    return create("ssd-vgg", checkpoint=str(path), threads=threads)
+    if name == "ssd-vgg" and path is None:
+        path = Path(models_dir) / DETECTOR_FILE
+        if not path.exists():
+            raise ModelMissing(path, MAKE_DETECTOR)
+    return from_file(name, path, threads=threads)
+
+
+def check_labels(detector, labels) -> None:
+    """Refuse, before flying, a label the detector does not detect: its
+    confidence would stay unknown and active perception never start."""
+    missing = sorted(set(labels) - set(detector.classes))
+    if missing:
+        raise CompanionError(f"{detector.name} does not detect {', '.join(map(repr, missing))}; "
+                             f"it detects {', '.join(detector.classes)}")
 
 
 def load_policy(models_dir: str | Path, name: str, seed: int = 0):

@@ -11,14 +11,24 @@ Implementations register by name (:func:`register`) and are built with
 
     det = create("ssd-vgg", checkpoint="models/ssd_vgg.pt")
     dets = det.detect(image)
+
+or, where a command line or a config names a detector and its one file (an
+``ssd-vgg`` checkpoint, an ``onnx`` adapter YAML; ``hog-person`` has none),
+with :func:`from_file`::
+
+    det = from_file("onnx", "my_detector.yaml", threads=1)
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from pydantic import Field, model_validator
+
+from vantage.configfile import StrictModel
 
 
 class DetectorError(ValueError):
@@ -57,6 +67,8 @@ class Detector:
 
     name: str = "detector"
     classes: tuple[str, ...] = ()
+    #: the keyword of the one file it is built from (:func:`from_file`); None: no file
+    file_arg: str | None = None
     #: maps a raw score to a calibrated one (see perception.calibration)
     calibration = None
 
@@ -108,6 +120,29 @@ def create(name: str, **kwargs) -> Detector:
     return _REGISTRY[name](**kwargs)
 
 
+def from_file(name: str, path: str | Path | None = None, threads: int | None = None) -> Detector:
+    """Detector ``name`` built from its one file (its ``file_arg``: ``ssd-vgg``'s
+    checkpoint, ``onnx``'s adapter YAML) and, where it takes them, ``threads``
+    CPU threads. A file given to a detector that takes none, or none given to
+    one that needs it, is a :class:`DetectorError`."""
+    import inspect
+
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise DetectorError(f"unknown detector {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+    factory = _REGISTRY[name]
+    arg = getattr(factory, "file_arg", None)
+    if arg is None and path is not None:
+        raise DetectorError(f"{name} is built from no file, got {path}")
+    if arg is not None and path is None:
+        raise DetectorError(f"{name} needs its {arg} file (--detector-file; checkpoint: in "
+                            "a config)")
+    kwargs = {arg: str(path)} if arg is not None else {}
+    if threads is not None and "threads" in inspect.signature(factory).parameters:
+        kwargs["threads"] = int(threads)
+    return factory(**kwargs)
+
+
 def _load_builtin() -> None:
     # imported here so that importing the interface does not import torch/cv2
     from . import hog, onnx_detector, ssd_vgg  # noqa: F401
@@ -128,3 +163,24 @@ def ground_truth_confidence(dets: Sequence[Detection], label: str,
     detections of ``label`` whose box has IoU >= 0.5 with the true box, else 0."""
     return max((d.score for d in dets if d.label == label and box_iou(d.box_xyxy, true_box)
                 >= iou_min), default=0.0)
+
+
+class DetectorChoice(StrictModel):
+    """The config fields that name a detector and its one file
+    (:func:`from_file`), for configs that run one (the manifold, the teleport
+    evaluation). ``checkpoint``'s default is ``ssd-vgg``'s file; a config naming
+    another detector and no file of its own gets none."""
+
+    detector: str = Field("ssd-vgg", description="a registered detector: ssd-vgg, onnx, "
+                                                 "hog-person")
+    checkpoint: str | None = Field(
+        "models/ssd_vgg.pt", description="the detector's file: an ssd-vgg checkpoint, an onnx "
+        "adapter YAML, none for hog-person")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_ssd_file_for_another_detector(cls, data):
+        if isinstance(data, dict) and data.get("detector", "ssd-vgg") != "ssd-vgg" \
+                and "checkpoint" not in data:
+            data = {**data, "checkpoint": None}
+        return data

@@ -25,16 +25,15 @@ import numpy as np
 from pydantic import Field
 
 from vantage.artifacts import write_figure_png, write_text_atomic
-from vantage.configfile import StrictModel
 
 from . import PAPER_POLICIES, POLICIES
-from .detection import ground_truth_confidence
+from .detection import DetectorChoice, ground_truth_confidence
 from .episodes import Episode, summarize
 from .manifold import viewpoint_pose, visible_box
 from .viewpoints import trajectory
 
 
-class TeleportEvalConfig(StrictModel):
+class TeleportEvalConfig(DetectorChoice):
     world: str = "eval"
     seeds: tuple[int, ...] = (200, 201, 202, 203, 204)
     episodes: int = Field(100, ge=1)
@@ -49,7 +48,6 @@ class TeleportEvalConfig(StrictModel):
         (-0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75), min_length=1)
     oracle_translations_m: tuple[float, ...] = Field(
         (-56.0, -40.0, -25.0, -12.0, 0.0, 6.0, 15.0), min_length=1)
-    checkpoint: str = "models/ssd_vgg.pt"
     policies: dict[str, str | None] = {"static": None, "random": None,
                                        "classification": "models/nav_classification.pt",
                                        "proposed": "models/nav_proposed.pt"}
@@ -65,7 +63,8 @@ def confidence_at(world, target, detector, angle, radius, altitude):
 
 
 def spawns(cfg: TeleportEvalConfig, detector, progress=None) -> list[dict]:
-    """Trigger-condition spawns, deterministic in ``cfg.seed``."""
+    """Trigger-condition spawns, deterministic in ``cfg.seed``, at targets of
+    the classes the detector detects (all of them for ``ssd-vgg``)."""
     from flightsim.world import World
 
     rng = np.random.default_rng(cfg.seed)
@@ -73,13 +72,17 @@ def spawns(cfg: TeleportEvalConfig, detector, progress=None) -> list[dict]:
     out = []
     for seed in cfg.seeds:
         with World.load(cfg.world, seed=seed) as world:
+            eligible = [i for i, t in enumerate(world.targets) if t.cls in detector.classes]
+            if not eligible:
+                raise ValueError(f"world {cfg.world}/{seed}: no target of a class "
+                                 f"{detector.name} detects ({', '.join(detector.classes)})")
             got, tries = 0, 0
             while got < per_world and len(out) < cfg.episodes:
                 tries += 1
                 if tries > cfg.max_spawn_tries * per_world:
-                    raise RuntimeError(f"world {cfg.world}/{seed}: only {got} trigger spawns in "
-                                       f"{tries - 1} tries; the detector is rarely unsure here")
-                k = int(rng.integers(len(world.targets)))
+                    raise ValueError(f"world {cfg.world}/{seed}: only {got} trigger spawns in "
+                                     f"{tries - 1} tries; the detector is rarely unsure here")
+                k = eligible[int(rng.integers(len(eligible)))]
                 ang = float(rng.uniform(0, 2 * math.pi))
                 rad = float(rng.uniform(cfg.min_radius_m, cfg.max_radius_m))
                 _, c0 = confidence_at(world, world.targets[k], detector, ang, rad, cfg.altitude_m)
@@ -179,7 +182,7 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
              detector=None, command: str | None = None) -> dict:
     from tqdm import tqdm
 
-    from .detection import create
+    from .detection import from_file
     from .navigation import BASELINES
 
     range_ref = cfg.policies.get("proposed") or _default_nav_ref()
@@ -188,7 +191,7 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
                 if name == "oracle" else
                 build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
-    detector = detector or create("ssd-vgg", checkpoint=cfg.checkpoint)
+    detector = detector or from_file(cfg.detector, cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
     spawn_list = spawns(cfg, detector, bar)
     bar.close()
@@ -318,8 +321,11 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
                              "an episode)")
     parser.add_argument("--models", default="models",
                         help="folder with ssd_vgg.pt, nav_proposed.pt and nav_classification.pt")
-    parser.add_argument("--checkpoint", default=None,
-                        help="detector checkpoint (teleport; default MODELS/ssd_vgg.pt)")
+    parser.add_argument("--detector", default="ssd-vgg",
+                        help="the detector (teleport): ssd-vgg (default), onnx, hog-person")
+    parser.add_argument("--detector-file", "--checkpoint", dest="checkpoint", default=None,
+                        help="its file (teleport): an ssd-vgg checkpoint (default "
+                             "MODELS/ssd_vgg.pt) or an onnx adapter YAML; hog-person takes none")
     parser.add_argument("--threshold", type=float, default=None,
                         help="p_thres: trigger below it, report the share ending at/above it")
     parser.add_argument("--out", default="out/eval")
@@ -338,7 +344,9 @@ def run_cli(args) -> int:
     if args.threshold is not None:
         over["p_thres"] = args.threshold
     models = Path(args.models)
-    over["checkpoint"] = args.checkpoint or str(models / "ssd_vgg.pt")
+    over["detector"] = args.detector
+    over["checkpoint"] = args.checkpoint or (str(models / "ssd_vgg.pt")
+                                             if args.detector == "ssd-vgg" else None)
     names = args.policies or list(PAPER_POLICIES)
     over["policies"] = {n: (str(models / f"nav_{n}.pt")
                             if n in ("classification", "proposed") else None)

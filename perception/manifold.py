@@ -30,13 +30,13 @@ import numpy as np
 from pydantic import Field
 
 from vantage.artifacts import write_bytes_atomic, write_figure_png, write_text_atomic
-from vantage.configfile import StrictModel, load_yaml
+from vantage.configfile import load_yaml
 
-from .detection import Detection, ground_truth_confidence
+from .detection import Detection, DetectorChoice, ground_truth_confidence
 from .viewpoints import ViewpointGrid, labels
 
 
-class ManifoldConfig(StrictModel):
+class ManifoldConfig(DetectorChoice):
     world: str = "train"
     seeds: tuple[int, ...] = (0, 1, 2, 3)
     max_targets_per_world: int | None = Field(None, ge=1)
@@ -45,8 +45,6 @@ class ManifoldConfig(StrictModel):
     min_radius_m: float = Field(4.0, gt=0)
     max_radius_m: float = Field(60.0, gt=0)
     altitude_m: float = Field(6.0, gt=0.5, le=120)
-    detector: str = "ssd-vgg"
-    checkpoint: str = "models/ssd_vgg.pt"
 
     @property
     def grid(self) -> ViewpointGrid:
@@ -106,11 +104,10 @@ _WORKER: dict = {}
 def _worker_init(cfg_json: dict) -> None:
     import torch
 
-    from .detection import create
+    from .detection import from_file
 
     cfg = ManifoldConfig(**cfg_json)
-    kwargs = {"threads": 1} if cfg.detector == "ssd-vgg" else {}
-    detector = create(cfg.detector, checkpoint=cfg.checkpoint, **kwargs)
+    detector = from_file(cfg.detector, cfg.checkpoint, threads=1)
     torch.set_num_threads(1)  # after the detector, which sets its own default
     _WORKER.update(cfg=cfg, detector=detector, world=None, seed=None)
 
@@ -155,8 +152,13 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
 
     from tqdm import tqdm
 
-    from .detection import create
+    from .detection import from_file
 
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    serial = detector is not None or workers == 1
+    # built here in any case: a wrong detector or file leaves no folder behind
+    detector = detector or from_file(cfg.detector, cfg.checkpoint)
     out = Path(out)
     (out / "targets").mkdir(parents=True, exist_ok=True)
     cfg_json = cfg.model_dump(mode="json")
@@ -166,8 +168,6 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
                              "use another folder or the same config to resume")
     else:
         write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
     grid = cfg.grid
     per_target = grid.n_angles * grid.n_radii
     jobs = [(seed, i, t, out / "targets" / f"w{seed}_t{t.target_id}.npz")
@@ -176,10 +176,9 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
     bar = tqdm(total=per_target * len(jobs), initial=per_target * (len(jobs) - len(todo)),
                desc=f"manifold {cfg.world}", unit="view", disable=not progress)
     t0 = time.perf_counter()
-    if detector is not None or workers == 1:
+    if serial:
         from flightsim.world import World
 
-        detector = detector or create(cfg.detector, checkpoint=cfg.checkpoint)
         for seed in sorted({j[0] for j in todo}):
             with World.load(cfg.world, seed=seed) as world:
                 for _, i, t, path in (j for j in todo if j[0] == seed):
@@ -201,7 +200,9 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
     return summary
 
 
-def _checkpoint_meta(checkpoint: str) -> dict | None:
+def _checkpoint_meta(checkpoint: str | None) -> dict | None:
+    if checkpoint is None:
+        return None
     side = Path(checkpoint).with_suffix(".json")
     return json.loads(side.read_text()) if side.exists() else None
 
@@ -324,7 +325,13 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("action", choices=["build", "plot"], help="build, or plot a built one")
     parser.add_argument("--out", default="data/manifold", help="manifold folder")
     parser.add_argument("--config", default=None, help="YAML ManifoldConfig")
-    parser.add_argument("--checkpoint", default=None, help="detector checkpoint")
+    parser.add_argument("--detector", default=None,
+                        help="the detector whose confidence it maps: ssd-vgg (default), onnx, "
+                             "hog-person; another than ssd-vgg takes no file from the config")
+    parser.add_argument("--detector-file", "--checkpoint", dest="checkpoint", default=None,
+                        help="that detector's file: an ssd-vgg checkpoint (default "
+                             "models/ssd_vgg.pt) or an onnx adapter YAML (vantage export "
+                             "detector writes one); hog-person takes none")
     parser.add_argument("--workers", type=int, default=2,
                         help="processes rendering and detecting (default 2: one per core)")
     parser.add_argument("--no-progress", action="store_true")
@@ -332,7 +339,10 @@ def setup(parser: argparse.ArgumentParser):
     def run(args) -> int:
         from vantage.configfile import validate_mapping
 
-        over = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+        over = {k: v for k, v in (("detector", args.detector),
+                                  ("checkpoint", args.checkpoint)) if v is not None}
+        if args.detector not in (None, "ssd-vgg") and args.checkpoint is None:
+            over["checkpoint"] = None  # not the config's ssd-vgg file: that detector's own
         cfg = (load_yaml(ManifoldConfig, args.config, over) if args.config
                else validate_mapping(ManifoldConfig, over, "command line"))
         out = Path(args.out)

@@ -62,6 +62,8 @@ class ONNXAdapter(StrictModel):
 class ONNXDetector(Detector):
     """``ONNXDetector(adapter="adapter.yaml")`` or ``ONNXDetector(adapter=ONNXAdapter(...))``."""
 
+    file_arg = "adapter"
+
     def __init__(self, adapter: str | Path | ONNXAdapter, threads: int = 2):
         import onnxruntime as ort
 

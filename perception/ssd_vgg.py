@@ -367,6 +367,7 @@ class SSDVGGDetector(Detector):
     """
 
     BACKENDS = ("auto", "onnxruntime", "torch")
+    file_arg = "checkpoint"
 
     def __init__(self, checkpoint: str | Path | None = None, model: SSD | None = None,
                  config: SSDVGGConfig | None = None, device: str | None = None,

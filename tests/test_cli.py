@@ -127,6 +127,25 @@ def test_eval_refuses_a_policy_outside_its_mode(tmp_path):
         assert "Traceback" not in r.stderr and not (tmp_path / mode).exists()
 
 
+def test_a_chosen_detector_is_checked_before_anything_flies_or_is_written(tmp_path):
+    """--detector / --detector-file: a detector that cannot see the label, a
+    missing file, or a mode that cannot take it are refused first (the other
+    wrong files: test_detector's from_file test)."""
+    cases = [
+        (("companion", "--detector", "hog-person", "--label", "car"),
+         "hog-person does not detect 'car'; it detects person"),
+        (("eval", "--mode", "sitl", "--detector", "hog-person", "--out", str(tmp_path / "s")),
+         "--detector and --detector-file are teleport only"),
+        (("manifold", "build", "--detector", "onnx", "--out", str(tmp_path / "m")),
+         "onnx needs its adapter file"),
+    ]
+    for args, says in cases:
+        r = vantage(*args)
+        assert r.returncode == 2 and says in r.stderr, (args, r.stderr)
+        assert "Traceback" not in r.stderr
+    assert not any(tmp_path.iterdir())
+
+
 def test_train_detector_rejects_bad_widths(tmp_path):
     for flags, says in ((["--widths", "16", "24", "0", "48", "64"],
                          "widths[2]: Input should be greater than 0"),

@@ -684,6 +684,34 @@ def test_onnx_export_matches_pytorch(tmp_path, cfg):
         assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2)
 
 
+def test_from_file_builds_each_detector_from_its_one_file(tmp_path):
+    """What a command line or a config names (``--detector``, ``--detector-file``)
+    builds every registered detector; the wrong file is one clear error."""
+    from perception.detection import DetectorChoice, from_file
+    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+
+    ckpt = save_checkpoint(tmp_path / "m.pt", build_model(TINY), TINY, {}, half=False)
+    adapter = export_ssd_vgg(ckpt, tmp_path / "m.onnx").with_suffix(".yaml")
+    ssd = from_file("ssd-vgg", ckpt, threads=1)
+    assert isinstance(ssd, SSDVGGDetector) and ssd.classes == TINY.classes
+    onnx = from_file("onnx", adapter, threads=1)
+    assert isinstance(onnx, ONNXDetector) and onnx.classes == TINY.classes
+    image = np.random.default_rng(0).integers(0, 255, size=(240, 420, 3), dtype=np.uint8)
+    assert [d.label for d in onnx.detect(image)] == [d.label for d in ssd.detect(image)]
+    assert from_file("hog-person", threads=1).classes == ("person",)  # OpenCV's: no threads
+    with pytest.raises(DetectorError, match="hog-person is built from no file, got m.yaml"):
+        from_file("hog-person", "m.yaml")
+    with pytest.raises(DetectorError, match="onnx needs its adapter file"):
+        from_file("onnx")
+    with pytest.raises(DetectorError, match="unknown detector 'yolo'; available: hog-person, "
+                                            "onnx, ssd-vgg"):
+        from_file("yolo", "y.pt")
+    # in a config the default file is ssd-vgg's, and another detector's is its own
+    assert DetectorChoice().checkpoint == "models/ssd_vgg.pt"
+    assert DetectorChoice(detector="hog-person").checkpoint is None
+    assert DetectorChoice(detector="onnx", checkpoint="a.yaml").checkpoint == "a.yaml"
+
+
 def test_calibration_maths():
     rng = np.random.default_rng(0)
     s = rng.uniform(0.001, 0.999, 4000)

@@ -205,6 +205,19 @@ def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
     assert (tmp_path / "teleport_success_vs_initial.png").stat().st_size > 10_000
 
 
+def test_teleport_spawns_only_at_targets_the_detector_detects(tmp_path, monkeypatch):
+    from perception.eval_teleport import TeleportEvalConfig, evaluate
+
+    world, oracle = oracle_world(monkeypatch, gain=1.0)
+    oracle.classes = ("car",)  # the tiny world's one target is a person
+    cfg = TeleportEvalConfig(seeds=(0,), episodes=2, altitude_m=2.0, min_radius_m=5.0,
+                             max_radius_m=15.0, policies={"static": None})
+    with pytest.raises(ValueError, match=r"world eval/0: no target of a class detector detects "
+                                         r"\(car\)"):
+        evaluate(cfg, tmp_path, progress=False, detector=oracle, command="test")
+    world.close()
+
+
 def test_teleport_oracle_keeps_the_best_move_of_its_grid(tmp_path, monkeypatch):
     from flightsim.world import World
     from perception.eval_teleport import TeleportEvalConfig, evaluate, phase3

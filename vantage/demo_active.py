@@ -27,10 +27,16 @@ from vantage.procs import REPO, json_lines, start_companion, start_sim, stop
 def run_demo(models: str | Path = "models", mission: str | Path | None = None,
              world: str = "eval", world_seed: int = 0, speed_factor: float = 2.0,
              out: str | Path = "out/demo", policy: str | None = None,
-             timeout_s: float = 900.0) -> dict:
+             timeout_s: float = 900.0, detector: str = "ssd-vgg",
+             detector_file: str | Path | None = None) -> dict:
+    """``detector`` / ``detector_file``: the companion's (``vantage companion
+    --detector``); the shipped ``MODELS/ssd_vgg.pt`` by default."""
     models, out = Path(models), Path(out)
     mission = Path(mission) if mission else REPO / "mission" / "examples" / "demo.yaml"
-    if not (models / DETECTOR_FILE).exists():
+    chosen = ([] if detector == "ssd-vgg" and detector_file is None else
+              ["--detector", detector] + ([] if detector_file is None else
+                                          ["--detector-file", str(Path(detector_file).resolve())]))
+    if not chosen and not (models / DETECTOR_FILE).exists():
         raise UserError(f"{models / DETECTOR_FILE} is missing, and the demo needs a trained "
                         f"detector; make it with: {MAKE_DETECTOR}")
     notes = []
@@ -64,7 +70,7 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
         print(f"vantage demo: vantage sim (world {world}, seed {world_seed}, speed factor "
               f"{speed_factor}) pid {sim.pid}; companion flies {mission} with policy {policy}",
               flush=True)
-        comp = start_companion(api, video, models, mission, out / "run")
+        comp = start_companion(api, video, models, mission, out / "run", chosen)
         try:
             text, _ = comp.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -112,12 +118,17 @@ def setup(parser: argparse.ArgumentParser):
                         help="default: proposed (random if models/nav_proposed.pt is missing)")
     parser.add_argument("--out", default="out/demo")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
+    parser.add_argument("--detector", default="ssd-vgg",
+                        help="the companion's detector (as vantage companion --detector): "
+                             "ssd-vgg (default: MODELS/ssd_vgg.pt), onnx, hog-person")
+    parser.add_argument("--detector-file", default=None,
+                        help="its file: an ssd-vgg checkpoint or an onnx adapter YAML")
 
     def run(args) -> int:
         print("Vantage demo: vantage sim + vantage companion as processes, one active-"
               "perception mission over MAVLink ...", flush=True)
         s = run_demo(args.models, args.mission, args.world, args.world_seed, args.speed_factor,
-                     args.out, args.policy, args.timeout)
+                     args.out, args.policy, args.timeout, args.detector, args.detector_file)
         width = max(len(k) for k in s)
         for key, value in s.items():
             print(f"  {key:<{width}}  {value}")
