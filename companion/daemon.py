@@ -218,8 +218,10 @@ def serve(args, mission=None) -> int:
     stop = threading.Event()
     session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
     session.vehicle.on_event = recorder.event
-    print(f"vantage companion: {args.connect}, video udp {session.video.port}, run folder "
-          f"{folder}", flush=True)
+    source = getattr(args, "detector_file", None) or (
+        Path(args.models) / "ssd_vgg.pt" if detector.name == "ssd-vgg" else None)
+    print(f"vantage companion: {args.connect}, video udp {session.video.port}, detector "
+          f"{detector.name}{f' ({source})' if source else ''}, run folder {folder}", flush=True)
 
     def _term(signum, frame):
         stop.set()

@@ -72,6 +72,12 @@ class Detector:
     #: maps a raw score to a calibrated one (see perception.calibration)
     calibration = None
 
+    @classmethod
+    def source_files(cls, path: str | Path | None) -> list[Path]:
+        """The files that detector ``path`` is made of (what decides its
+        detections, for a cache key): the file itself by default."""
+        return [] if path is None else [Path(path)]
+
     def detect(self, image: np.ndarray) -> list[Detection]:
         return self.detect_batch([image])[0]
 
@@ -114,10 +120,14 @@ def available() -> list[str]:
 
 
 def create(name: str, **kwargs) -> Detector:
+    return _factory(name)(**kwargs)
+
+
+def _factory(name: str) -> Callable[..., Detector]:
     _load_builtin()
     if name not in _REGISTRY:
         raise DetectorError(f"unknown detector {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name](**kwargs)
+    return _REGISTRY[name]
 
 
 def from_file(name: str, path: str | Path | None = None, threads: int | None = None) -> Detector:
@@ -127,10 +137,7 @@ def from_file(name: str, path: str | Path | None = None, threads: int | None = N
     one that needs it, is a :class:`DetectorError`."""
     import inspect
 
-    _load_builtin()
-    if name not in _REGISTRY:
-        raise DetectorError(f"unknown detector {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    factory = _REGISTRY[name]
+    factory = _factory(name)
     arg = getattr(factory, "file_arg", None)
     if arg is None and path is not None:
         raise DetectorError(f"{name} is built from no file, got {path}")
@@ -141,6 +148,12 @@ def from_file(name: str, path: str | Path | None = None, threads: int | None = N
     if threads is not None and "threads" in inspect.signature(factory).parameters:
         kwargs["threads"] = int(threads)
     return factory(**kwargs)
+
+
+def source_files(name: str, path: str | Path | None) -> list[Path]:
+    """The files detector ``name`` built from ``path`` is made of (an ``onnx``
+    adapter and its model; an ``ssd-vgg`` checkpoint)."""
+    return _factory(name).source_files(path)
 
 
 def _load_builtin() -> None:

@@ -322,9 +322,9 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
     parser.add_argument("--models", default="models",
                         help="folder with ssd_vgg.pt, nav_proposed.pt and nav_classification.pt")
     parser.add_argument("--detector", default="ssd-vgg",
-                        help="the detector (teleport): ssd-vgg (default), onnx, hog-person")
+                        help="the detector: ssd-vgg (default), onnx, hog-person")
     parser.add_argument("--detector-file", "--checkpoint", dest="checkpoint", default=None,
-                        help="its file (teleport): an ssd-vgg checkpoint (default "
+                        help="its file: an ssd-vgg checkpoint (default "
                              "MODELS/ssd_vgg.pt) or an onnx adapter YAML; hog-person takes none")
     parser.add_argument("--threshold", type=float, default=None,
                         help="p_thres: trigger below it, report the share ending at/above it")

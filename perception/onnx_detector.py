@@ -64,6 +64,17 @@ class ONNXDetector(Detector):
 
     file_arg = "adapter"
 
+    @classmethod
+    def source_files(cls, path):
+        """The adapter YAML and the model it names."""
+        if path is None:
+            return []
+        try:
+            model = Path(load_yaml(ONNXAdapter, path).model)
+        except ValueError:  # the detector's own build says what is wrong with it
+            return [Path(path)]
+        return [Path(path), model if model.is_absolute() else Path(path).parent / model]
+
     def __init__(self, adapter: str | Path | ONNXAdapter, threads: int = 2):
         import onnxruntime as ort
 

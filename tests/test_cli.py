@@ -128,14 +128,12 @@ def test_eval_refuses_a_policy_outside_its_mode(tmp_path):
 
 
 def test_a_chosen_detector_is_checked_before_anything_flies_or_is_written(tmp_path):
-    """--detector / --detector-file: a detector that cannot see the label, a
-    missing file, or a mode that cannot take it are refused first (the other
-    wrong files: test_detector's from_file test)."""
+    """--detector / --detector-file: a detector that cannot see the label or a
+    missing file is refused first (the other wrong files: test_detector's
+    from_file test)."""
     cases = [
         (("companion", "--detector", "hog-person", "--label", "car"),
          "hog-person does not detect 'car'; it detects person"),
-        (("eval", "--mode", "sitl", "--detector", "hog-person", "--out", str(tmp_path / "s")),
-         "--detector and --detector-file are teleport only"),
         (("manifold", "build", "--detector", "onnx", "--out", str(tmp_path / "m")),
          "onnx needs its adapter file"),
     ]

@@ -219,7 +219,8 @@ def test_bad_flags_are_one_clear_error():
     args = SimpleNamespace(episodes=2, seed=0, models="models", workers=0, backend="local",
                            speed_factor=4.0, spawns_per_job=5, camera_fps=10.0,
                            world_seed=None, threshold=None, ray_address=None, wind=None,
-                           turbulence=None, policies=None)
+                           turbulence=None, policies=None, detector="ssd-vgg",
+                           checkpoint=None)
     with pytest.raises(ConfigError, match="workers"):
         ev.config_from_args(args)
     args.workers, args.wind = 1, [0.0, 99.0, 0.0]
@@ -228,3 +229,28 @@ def test_bad_flags_are_one_clear_error():
     args.wind, args.seed = None, -1  # a seed numpy cannot take, named before anything runs
     with pytest.raises(ConfigError, match="seed: Input should be greater than or equal to 0"):
         ev.config_from_args(args)
+    args.seed, args.detector = 0, "hog-person"  # the models folder's file is ssd-vgg's only
+    assert ev.config_from_args(args).detector_file() is None
+
+
+def test_a_chosen_detector_rides_in_the_job_and_its_files_in_the_key(tmp_path):
+    """--detector / --detector-file in flown evaluation: the job carries them to
+    the companion, and a change of the adapter's model flies the job again; a
+    job of the shipped ssd-vgg has no such keys (its key is what it was)."""
+    default = ev.make_jobs(ev.SitlEvalConfig(models=str(tmp_path)), SPAWNS, PLANS,
+                           [(0, "static")], "t")[0]
+    assert "detector" not in default and ev.companion_args(default) == ["--threads", "1"]
+    (tmp_path / "m.onnx").write_bytes(b"one")
+    (tmp_path / "m.yaml").write_text("model: m.onnx\nclasses: [car, person]\n")
+    cfg = ev.SitlEvalConfig(models=str(tmp_path), detector="onnx",
+                            checkpoint=str(tmp_path / "m.yaml"))
+    job = ev.make_jobs(cfg, SPAWNS, PLANS, [(0, "static")], "t")[0]
+    assert ev.companion_args(job) == ["--threads", "1", "--detector", "onnx",
+                                      "--detector-file", str((tmp_path / "m.yaml").resolve())]
+    key = ev.job_key(job)
+    import os
+
+    os.utime(tmp_path / "m.onnx", ns=(1, 1))  # the model the adapter names, changed
+    assert ev.job_key(job) != key
+    assert ev.SitlEvalConfig(models=str(tmp_path)).detector_file() == str(tmp_path / "ssd_vgg.pt")
+    assert ev.SitlEvalConfig(detector="hog-person").detector_file() is None

@@ -42,9 +42,6 @@ def setup(parser: argparse.ArgumentParser):
             if args.policies and "oracle" in args.policies:
                 raise UserError("oracle (every move rendered from the spawn) is teleport only: "
                                 "use --mode teleport")
-            if args.detector != "ssd-vgg" or args.checkpoint is not None:
-                raise UserError("--detector and --detector-file are teleport only: flown "
-                                "episodes detect with MODELS/ssd_vgg.pt (--models)")
             from vantage.eval_sitl import run_cli
 
             return run_cli(args)

@@ -92,6 +92,13 @@ class SitlEvalConfig(TeleportEvalConfig):
 
         return WindConfig(velocity_ned_m_s=v).velocity_ned_m_s  # finite, within ±30 m/s
 
+    def detector_file(self) -> str | None:
+        """The detector's file: ``MODELS/ssd_vgg.pt`` for ``ssd-vgg`` unless a
+        checkpoint is given, else the one given (none for ``hog-person``)."""
+        if self.detector == "ssd-vgg" and "checkpoint" not in self.model_fields_set:
+            return str(Path(self.models) / "ssd_vgg.pt")
+        return self.checkpoint
+
 
 # ------------------------------------------------------------ spawns → flight plans
 
@@ -146,8 +153,29 @@ def make_jobs(cfg: SitlEvalConfig, spawn_list: list[dict], plans: list[dict],
                 "models": str(Path(cfg.models).resolve()), "threads": cfg.threads,
                 "timeout_s": cfg.job_timeout_s, "mission": mission_header(cfg, plans),
                 "perceive": {"threshold": cfg.p_thres, "settle_s": cfg.settle_s,
-                             "multi_rounds": cfg.multi_rounds, "seed": cfg.seed}})
+                             "multi_rounds": cfg.multi_rounds, "seed": cfg.seed},
+                **chosen_detector(cfg)})
     return jobs
+
+
+def chosen_detector(cfg: SitlEvalConfig) -> dict:
+    """The job's detector where it is not the models folder's ``ssd-vgg`` (a
+    job of that one has no such keys, so its key is what it was before them)."""
+    file = cfg.detector_file()
+    if cfg.detector == "ssd-vgg" and file == str(Path(cfg.models) / "ssd_vgg.pt"):
+        return {}
+    return {"detector": cfg.detector,
+            "detector_file": None if file is None else str(Path(file).resolve())}
+
+
+def companion_args(job: dict) -> list[str]:
+    """The job's ``vantage companion`` flags beyond the ports, models and mission."""
+    args = ["--threads", str(job["threads"])]
+    if "detector" in job:
+        args += ["--detector", job["detector"]]
+        if job["detector_file"] is not None:
+            args += ["--detector-file", job["detector_file"]]
+    return args
 
 
 def sim_args(cfg: SitlEvalConfig) -> list[str]:
@@ -213,7 +241,7 @@ def run_job(job: dict, out: str) -> dict:
     text, error = "", ""
     try:
         comp = start_companion(api, video, job["models"], mission_path, folder / "run",
-                               ["--threads", str(job["threads"])])
+                               companion_args(job))
         try:
             text, _ = comp.communicate(timeout=job["timeout_s"])
         except subprocess.TimeoutExpired:
@@ -325,12 +353,19 @@ def job_key(job: dict) -> str:
     """A hash of everything that decides a job's outcome (its spec and the models)."""
     import hashlib
 
+    from perception.detection import source_files
+
     h = hashlib.sha256(json.dumps(job, sort_keys=True).encode())
     for name in ("ssd_vgg.pt", "nav_proposed.pt", "nav_classification.pt"):
         p = Path(job["models"]) / name
         if p.exists():
             st = p.stat()
             h.update(f"{name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    if "detector" in job:
+        for p in source_files(job["detector"], job["detector_file"]):
+            if p.exists():
+                st = p.stat()
+                h.update(f"{p}:{st.st_size}:{st.st_mtime_ns}".encode())
     return h.hexdigest()[:16]
 
 
@@ -439,7 +474,7 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
              command: str | None = None, detector=None) -> dict:
     from tqdm import tqdm
 
-    from perception.detection import create
+    from perception.detection import from_file
 
     out = Path(out)
     names = list(cfg.policies)
@@ -455,7 +490,7 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
                                       else "nav_proposed.pt")), cfg.seed)
         for n in names}
     t_start = time.monotonic()
-    detector = detector or create("ssd-vgg", checkpoint=str(models / "ssd_vgg.pt"))
+    detector = detector or from_file(cfg.detector, cfg.detector_file())
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
     spawn_list = spawns(cfg, detector, bar)
     bar.close()
@@ -613,6 +648,9 @@ def config_from_args(args) -> SitlEvalConfig:
         over["wind_ned_m_s"] = tuple(args.wind)
     if args.turbulence is not None:
         over["turbulence"] = args.turbulence
+    over["detector"] = args.detector
+    if args.checkpoint is not None:
+        over["checkpoint"] = args.checkpoint
     names = args.policies or list(PAPER_POLICIES)
     over["policies"] = {n: None for n in names}
     return validate_mapping(SitlEvalConfig, over, "command line")
