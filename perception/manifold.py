@@ -157,17 +157,30 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     serial = detector is not None or workers == 1
+    files = None if detector is not None else detector_files(cfg)
     # built here in any case: a wrong detector or file leaves no folder behind
     detector = detector or from_file(cfg.detector, cfg.checkpoint)
     out = Path(out)
-    (out / "targets").mkdir(parents=True, exist_ok=True)
     cfg_json = cfg.model_dump(mode="json")
     if (out / "config.json").exists():
         if json.loads((out / "config.json").read_text()) != cfg_json:
             raise ValueError(f"{out}: holds a manifold built with a different config; "
                              "use another folder or the same config to resume")
-    else:
+    record = out / "detector.json"
+    if files is not None and record.exists():
+        # the same path and config, but a retrained detector: its confidences and the
+        # ones already built would be mixed in one manifold
+        kept = json.loads(record.read_text())
+        if kept != files:
+            changed = sorted(k for k in {*kept, *files} if kept.get(k) != files.get(k))
+            raise ValueError(f"{out}: holds a manifold of another {cfg.detector} "
+                             f"({', '.join(changed)} changed since it was built); use another "
+                             "folder, or remove this one to build it again")
+    (out / "targets").mkdir(parents=True, exist_ok=True)
+    if not (out / "config.json").exists():
         write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2))
+    if files is not None and not record.exists():
+        write_text_atomic(record, json.dumps(files, indent=2))
     grid = cfg.grid
     per_target = grid.n_angles * grid.n_radii
     jobs = [(seed, i, t, out / "targets" / f"w{seed}_t{t.target_id}.npz")
@@ -198,6 +211,18 @@ def build(cfg: ManifoldConfig, out: str | Path, progress: bool = True,
                             "viewpoints_per_s": round(built / wall, 1) if built else None}}
     write_text_atomic(out / "manifold.json", json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def detector_files(cfg: DetectorChoice) -> dict[str, str]:
+    """The sha256 of each file the config's detector is made of, by path
+    (perception.detection.source_files); a missing one is left to the
+    detector's own build to report."""
+    from vantage.artifacts import file_sha256
+
+    from .detection import source_files
+
+    return {str(p): file_sha256(p) for p in source_files(cfg.detector, cfg.checkpoint)
+            if p.is_file()}
 
 
 def _checkpoint_meta(checkpoint: str | None) -> dict | None:

@@ -20,7 +20,6 @@ into them (FPN's P2), for the smallest anchors.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import json
 from collections import OrderedDict
@@ -335,14 +334,6 @@ def load_detector(path: str | Path) -> tuple[SSD, SSDVGGConfig, dict, BoxRefiner
                                 f"not the detector's {config.classes}")
     model.eval()
     return model, config, dict(blob.get("meta", {})), refiner
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # ------------------------------------------------------------------ detector

@@ -235,7 +235,7 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     val_set = CocoDetectionDataset(cfg.data, "val")
     t_start = time.perf_counter()
 
-    from .ssd_vgg import file_sha256
+    from vantage.artifacts import file_sha256
 
     dets_path = out.with_suffix(".refiner-dets.npz")
     indices = list(range(0, len(train_set), cfg.image_step))

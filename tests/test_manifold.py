@@ -271,6 +271,12 @@ def test_parallel_build_matches_the_serial_one(tmp_path):
     np.testing.assert_allclose(a["confidence"], b["confidence"], atol=1e-4)
     again = build(cfg, tmp_path / "par", progress=False, workers=2)
     assert again["last_run"]["viewpoints"] == 0 and ser["targets"] == again["targets"]
+    # the detector retrained at the same path: its confidences are not mixed with these
+    torch.manual_seed(1)
+    save_checkpoint(ckpt, build_model(tiny), tiny, {}, half=False)
+    with pytest.raises(ValueError, match=r"par: holds a manifold of another ssd-vgg "
+                                         r"\(.*tiny\.pt changed since it was built\)"):
+        build(cfg, tmp_path / "par", progress=False, workers=2)
 
 
 @pytest.mark.slow
