@@ -37,10 +37,14 @@ def test_failed_write_leaves_old_file_and_no_temp(tmp_path, monkeypatch):
 
 
 def _load_problem(path):
+    import warnings
+
     import torch
 
     try:
-        torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns of a pickle protocol above 2
+            warnings.simplefilter("ignore")
+            torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         return torch_file_problem(path, err)
     raise AssertionError(f"{path} loaded")
@@ -60,7 +64,8 @@ def test_torch_file_problem_says_what_is_wrong_with_the_file(tmp_path):
         "cut.pt": (data[:len(data) // 2], f"truncated: a zip archive with no end "
                                            f"({len(data) // 2:,} bytes)"),
         "text.pt": (b"not a checkpoint at all", "not a PyTorch file"),
-        "plain.pkl": (pickle.dumps({"x": 1}), "a pickle, not a PyTorch checkpoint"),
+        "plain2.pkl": (pickle.dumps({"x": 1}, protocol=2), "a pickle, not a PyTorch checkpoint"),
+        "plain4.pkl": (pickle.dumps({"x": 1}, protocol=4), "a pickle, not a PyTorch checkpoint"),
     }
     for name, (content, want) in cases.items():
         (tmp_path / name).write_bytes(content)

@@ -91,9 +91,9 @@ def torch_file_problem(path: str | Path, err: BaseException) -> str:
         if refused:
             return "a damaged zip archive: its pickle is unreadable"
         return f"a damaged zip archive ({error_line(err)})"
+    if head[:1] == b"\x80":  # a pickle's protocol mark: refused, or no torch magic number
+        return "a pickle, not a PyTorch checkpoint"
     if refused:
-        if head[:1] == b"\x80":
-            return "a pickle, not a PyTorch checkpoint"
         return "not a PyTorch file: neither a zip archive nor a pickle"
     return f"{type(err).__name__}: {error_line(err)}"
 
