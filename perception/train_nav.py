@@ -354,8 +354,10 @@ def _manifold_provenance(folder: str) -> dict | None:
     if not side.exists():
         return None
     m = json.loads(side.read_text())
+    record = Path(folder) / "detector.json"  # the sha256 of the detector's files
     return {"command": m.get("command"), "config": m.get("config"),
-            "targets": len(m.get("targets", []))}
+            "targets": len(m.get("targets", [])),
+            "detector_files": json.loads(record.read_text()) if record.exists() else None}
 
 
 def save_nav(path: str | Path, net: torch.nn.Module, meta: dict) -> Path:

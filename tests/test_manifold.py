@@ -131,6 +131,11 @@ def test_nav_training_round_trip(tmp_path, model):
     cfg = ManifoldConfig(seeds=(0, 1), n_angles=6, n_radii=2, min_radius_m=6.0,
                          max_radius_m=12.0, altitude_m=2.0)
     _fake_manifold(tmp_path / "m", (0, 1), cfg)
+    import json
+
+    (tmp_path / "m" / "manifold.json").write_text(json.dumps(
+        {"command": "test", "config": cfg.model_dump(mode="json"), "targets": ["w0_t0.npz"]}))
+    (tmp_path / "m" / "detector.json").write_text(json.dumps({"models/ssd_vgg.pt": "ab12"}))
     world = World(tiny_world_config([PERSON, WALL]), seed=0)
 
     class TinyRenderer:
@@ -145,6 +150,8 @@ def test_nav_training_round_trip(tmp_path, model):
                      progress=False, command="test", renderer=TinyRenderer())
     world.close()
     assert meta["n_train"] == 4 and meta["n_val"] == 4 and len(meta["log"]) == 2
+    # the network says which detector's manifold it learnt: its files' sha256
+    assert meta["manifold"]["detector_files"] == {"models/ssd_vgg.pt": "ab12"}
     assert meta["normalizer"]["max_translation_m"] == 6.0
     if model == "proposed":
         assert "val_mse_rotation" in meta["log"][-1]
