@@ -37,7 +37,13 @@ from pydantic import Field
 from torch import nn
 from torchvision.models.detection._utils import BoxCoder
 
-from vantage.artifacts import UnreadableFile, error_line, load_torch_file, write_bytes_atomic
+from vantage.artifacts import (
+    UnreadableFile,
+    error_line,
+    file_sha256,
+    load_torch_file,
+    write_bytes_atomic,
+)
 from vantage.configfile import StrictModel
 
 from .anchors import box_iou
@@ -234,8 +240,6 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     train_set = CocoDetectionDataset(cfg.data, "train")
     val_set = CocoDetectionDataset(cfg.data, "val")
     t_start = time.perf_counter()
-
-    from vantage.artifacts import file_sha256
 
     dets_path = out.with_suffix(".refiner-dets.npz")
     indices = list(range(0, len(train_set), cfg.image_step))

@@ -12,6 +12,20 @@ def vantage(*args, timeout=120):
     return subprocess.run(VANTAGE + list(args), capture_output=True, text=True, timeout=timeout)
 
 
+def vantage_here(capsys, *args) -> tuple[int, str]:
+    """``vantage ARGS`` in this process (the same ``main`` the command runs): its
+    exit code and stderr, for refusals made before any work, without a
+    subprocess importing torch each time (``vantage`` checks the real entry)."""
+    from vantage.cli import main
+
+    capsys.readouterr()
+    try:
+        rc = main([str(a) for a in args])
+    except SystemExit as stop:  # argparse's own refusals
+        rc = stop.code
+    return rc, capsys.readouterr().err
+
+
 def test_help_lists_commands():
     r = vantage("--help")
     assert r.returncode == 0
@@ -36,15 +50,18 @@ def test_bad_flag_value_is_one_clear_line_and_exit_2():
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0
     assert "side_m" in r.stderr and "Traceback" not in r.stderr
-    r = vantage("bench", "sim", "--seconds", "-1")
-    assert r.returncode == 2 and "--seconds" in r.stderr
-    r = vantage("bench", "detector", "--data", "/nonexistent/set")
-    assert r.returncode == 2 and "/nonexistent/set: no val.json" in r.stderr, r.stderr
-    r = vantage("bench", "sim", "--data", "data/detection")
-    assert r.returncode == 2 and "bench sim takes no --data" in r.stderr, r.stderr
+
+
+def test_bad_values_are_refused_before_any_work(capsys):
+    rc, err = vantage_here(capsys, "bench", "sim", "--seconds", "-1")
+    assert rc == 2 and "--seconds" in err
+    rc, err = vantage_here(capsys, "bench", "detector", "--data", "/nonexistent/set")
+    assert rc == 2 and "/nonexistent/set: no val.json" in err, err
+    rc, err = vantage_here(capsys, "bench", "sim", "--data", "data/detection")
+    assert rc == 2 and "bench sim takes no --data" in err, err
     for flag, value in (("--detect-hz", "0"), ("--detect-hz", "nan"), ("--trigger-frames", "0")):
-        r = vantage("companion", flag, value)  # refused before connecting to anything
-        assert r.returncode == 2 and flag in r.stderr and "Traceback" not in r.stderr, r.stderr
+        rc, err = vantage_here(capsys, "companion", flag, value)  # before connecting to anything
+        assert rc == 2 and flag in err, err
 
 
 def test_fly_journey_lands_and_writes_plot_and_telemetry(tmp_path):
@@ -110,24 +127,25 @@ def test_bench_names_the_cpu_with_its_family_and_model(tmp_path, monkeypatch):
     assert bench.cpu_name()  # platform's name, where there is no /proc/cpuinfo
 
 
-def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path):
-    r = vantage("eval", "--mode", "teleport", "--policies", "static", "proposed",
-                "--models", str(tmp_path), "--episodes", "2", "--out", str(tmp_path / "e"))
-    assert r.returncode == 2, r.stderr
-    assert "nav_proposed.pt" in r.stderr and "vantage train nav --model proposed" in r.stderr
-    assert "Traceback" not in r.stderr and not (tmp_path / "e").exists()
+def test_eval_with_a_missing_nav_checkpoint_says_which_command_makes_it(tmp_path, capsys):
+    rc, err = vantage_here(capsys, "eval", "--mode", "teleport", "--policies", "static",
+                           "proposed", "--models", tmp_path, "--episodes", "2",
+                           "--out", tmp_path / "e")
+    assert rc == 2, err
+    assert "nav_proposed.pt" in err and "vantage train nav --model proposed" in err
+    assert not (tmp_path / "e").exists()
 
 
-def test_eval_refuses_a_policy_outside_its_mode(tmp_path):
+def test_eval_refuses_a_policy_outside_its_mode(tmp_path, capsys):
     for mode, policy, says in (("sitl", "oracle", "teleport only"),
                                ("teleport", "proposed_multi", "flown only")):
-        r = vantage("eval", "--mode", mode, "--policies", policy, "--episodes", "1",
-                    "--out", str(tmp_path / mode))
-        assert r.returncode == 2 and says in r.stderr, (mode, r.stderr)
-        assert "Traceback" not in r.stderr and not (tmp_path / mode).exists()
+        rc, err = vantage_here(capsys, "eval", "--mode", mode, "--policies", policy,
+                               "--episodes", "1", "--out", tmp_path / mode)
+        assert rc == 2 and says in err, (mode, err)
+        assert not (tmp_path / mode).exists()
 
 
-def test_a_chosen_detector_is_checked_before_anything_flies_or_is_written(tmp_path):
+def test_a_chosen_detector_is_checked_before_anything_flies_or_is_written(tmp_path, capsys):
     """--detector / --detector-file: a detector that cannot see the label or a
     missing file is refused first (the other wrong files: test_detector's
     from_file test)."""
@@ -138,28 +156,27 @@ def test_a_chosen_detector_is_checked_before_anything_flies_or_is_written(tmp_pa
          "onnx needs its adapter file"),
     ]
     for args, says in cases:
-        r = vantage(*args)
-        assert r.returncode == 2 and says in r.stderr, (args, r.stderr)
-        assert "Traceback" not in r.stderr
+        rc, err = vantage_here(capsys, *args)
+        assert rc == 2 and says in err, (args, err)
     assert not any(tmp_path.iterdir())
 
 
-def test_train_detector_rejects_bad_widths(tmp_path):
+def test_train_detector_rejects_bad_widths(tmp_path, capsys):
     for flags, says in ((["--widths", "16", "24", "0", "48", "64"],
                          "widths[2]: Input should be greater than 0"),
                         (["--extra-width", "63"], "extra_width: Input should be a multiple of 2")):
-        r = vantage("train", "detector", "--data", str(tmp_path), "--out",
-                    str(tmp_path / "m.pt"), *flags)
-        assert r.returncode == 2 and says in r.stderr, r.stderr
-        assert "Traceback" not in r.stderr and not (tmp_path / "m.pt").exists()
+        rc, err = vantage_here(capsys, "train", "detector", "--data", tmp_path, "--out",
+                               tmp_path / "m.pt", *flags)
+        assert rc == 2 and says in err, err
+        assert not (tmp_path / "m.pt").exists()
 
 
-def test_train_nav_rejects_a_bad_internal_size_or_crop():
+def test_train_nav_rejects_a_bad_internal_size_or_crop(capsys):
     for flags, says in ((["--internal-size", "12xfoo"], "--internal-size must be HxW"),
                         (["--crop", "120"], "--crop must be HxW"),
                         (["--crop", "240x480"], "larger than the 240x420 image")):
-        r = vantage("train", "nav", *flags)
-        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+        rc, err = vantage_here(capsys, "train", "nav", *flags)
+        assert rc == 2 and says in err, err
 
 
 def test_bench_all_runs_each_bench_in_its_own_process_and_reports_its_failure():
