@@ -33,7 +33,7 @@ import torch
 from pydantic import Field, PositiveInt
 from torch import nn
 
-from vantage.artifacts import UnreadableFile, load_torch_file, write_bytes_atomic, write_text_atomic
+from vantage.artifacts import load_training_state, write_bytes_atomic, write_text_atomic
 from vantage.configfile import StrictModel
 
 from .calibration import FITTERS, expected_calibration_error, reliability_diagram
@@ -505,11 +505,7 @@ def train(cfg: TrainConfig, progress: bool = True, command: str | None = None,
                                                 total_steps=cfg.epochs * steps_per_epoch)
     start_epoch, log_rows = 0, []
     if state_path.exists():
-        try:
-            state = load_torch_file(state_path)
-        except UnreadableFile as err:
-            raise ValueError(f"{state_path}: unreadable training state ({err}); "
-                             "delete it to start over") from None
+        state = load_training_state(state_path)
         if state.get("config") != cfg.model_dump(mode="json"):
             raise ValueError(f"{state_path}: a training state for a different config exists; "
                              "remove it or use the same config to resume")

@@ -37,6 +37,7 @@ from vantage.artifacts import (
     UnreadableFile,
     error_line,
     load_torch_file,
+    load_training_state,
     write_bytes_atomic,
     write_text_atomic,
 )
@@ -255,11 +256,7 @@ def train_nav(cfg: NavTrainConfig, progress: bool = True, command: str | None = 
     best, best_state, bad, log, start = float("inf"), None, 0, [], 0
     state_path = _state_path(out)
     if state_path.exists():
-        try:
-            st = load_torch_file(state_path)
-        except UnreadableFile as err:
-            raise ValueError(f"{state_path}: unreadable training state ({err}); "
-                             "delete it to start over") from None
+        st = load_training_state(state_path)
         if st.get("config") != cfg_json:
             raise ValueError(f"{state_path}: a training state for a different config; "
                              "delete it or train with the same config to resume")

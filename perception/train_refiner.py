@@ -37,13 +37,7 @@ from pydantic import Field
 from torch import nn
 from torchvision.models.detection._utils import BoxCoder
 
-from vantage.artifacts import (
-    UnreadableFile,
-    error_line,
-    file_sha256,
-    load_torch_file,
-    write_bytes_atomic,
-)
+from vantage.artifacts import error_line, file_sha256, load_training_state, write_bytes_atomic
 from vantage.configfile import StrictModel
 
 from .anchors import box_iou
@@ -278,13 +272,7 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
     key = json.dumps({**cfg.model_dump(exclude={"threads", "out"}), "detector": detector_sha},
                      sort_keys=True, default=str)
     log, epoch0 = [], 0
-    st = None
-    if state_path.exists():
-        try:
-            st = load_torch_file(state_path)
-        except UnreadableFile as err:
-            raise ValueError(f"{state_path}: unreadable training state ({err}); "
-                             "delete it to start over") from None
+    st = load_training_state(state_path) if state_path.exists() else None
     if st is not None and st.get("key") != key:
         print(f"{state_path}: made for another recipe or detector; training afresh",
               file=sys.stderr)

@@ -125,3 +125,13 @@ def load_torch_file(path: str | Path):
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds for a damaged file
         raise UnreadableFile(torch_file_problem(path, err)) from None
+
+
+def load_training_state(path: str | Path):
+    """A resumable job's saved state (:func:`load_torch_file`); a damaged one is
+    a ``ValueError`` naming it, for the user to delete."""
+    try:
+        return load_torch_file(path)
+    except UnreadableFile as err:
+        raise ValueError(f"{path}: unreadable training state ({err}); delete it to start "
+                         "over") from None
