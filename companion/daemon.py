@@ -187,7 +187,7 @@ def run_folder(out: Path | None, name: str) -> Path:
 
 def serve(args, mission=None) -> int:
     """Shared by ``vantage companion`` and ``vantage mission run``."""
-    from .models import check_labels, load_detector, load_policy
+    from .models import DETECTOR_FILE, check_labels, load_detector, load_policy
 
     threads = getattr(args, "threads", None) or default_threads()
     if threads < 1:
@@ -219,7 +219,7 @@ def serve(args, mission=None) -> int:
     session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
     session.vehicle.on_event = recorder.event
     source = getattr(args, "detector_file", None) or (
-        Path(args.models) / "ssd_vgg.pt" if detector.name == "ssd-vgg" else None)
+        Path(args.models) / DETECTOR_FILE if detector.name == "ssd-vgg" else None)
     print(f"vantage companion: {args.connect}, video udp {session.video.port}, detector "
           f"{detector.name}{f' ({source})' if source else ''}, run folder {folder}", flush=True)
 

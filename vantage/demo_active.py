@@ -21,7 +21,7 @@ from pathlib import Path
 from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
 from perception import POLICIES
 from vantage.errors import UserError
-from vantage.procs import REPO, json_lines, start_companion, start_sim, stop
+from vantage.procs import REPO, detector_flags, json_lines, start_companion, start_sim, stop
 
 
 def run_demo(models: str | Path = "models", mission: str | Path | None = None,
@@ -33,9 +33,7 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
     --detector``); the shipped ``MODELS/ssd_vgg.pt`` by default."""
     models, out = Path(models), Path(out)
     mission = Path(mission) if mission else REPO / "mission" / "examples" / "demo.yaml"
-    chosen = ([] if detector == "ssd-vgg" and detector_file is None else
-              ["--detector", detector] + ([] if detector_file is None else
-                                          ["--detector-file", str(Path(detector_file).resolve())]))
+    chosen = detector_flags(detector, detector_file)
     if not chosen and not (models / DETECTOR_FILE).exists():
         raise UserError(f"{models / DETECTOR_FILE} is missing, and the demo needs a trained "
                         f"detector; make it with: {MAKE_DETECTOR}")

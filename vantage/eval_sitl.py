@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 from pydantic import Field, field_validator
 
+from companion.models import DETECTOR_FILE, NAV_FILES
 from perception import PAPER_POLICIES
 from perception.episodes import Episode, summarize
 from perception.eval_teleport import (
@@ -57,7 +58,7 @@ from perception.eval_teleport import (
     spawns,
 )
 from vantage.artifacts import write_text_atomic
-from vantage.procs import json_lines, start_companion, start_sim, stop
+from vantage.procs import detector_flags, json_lines, start_companion, start_sim, stop
 
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
@@ -96,7 +97,7 @@ class SitlEvalConfig(TeleportEvalConfig):
         """The detector's file: ``MODELS/ssd_vgg.pt`` for ``ssd-vgg`` unless a
         checkpoint is given, else the one given (none for ``hog-person``)."""
         if self.detector == "ssd-vgg" and "checkpoint" not in self.model_fields_set:
-            return str(Path(self.models) / "ssd_vgg.pt")
+            return str(Path(self.models) / DETECTOR_FILE)
         return self.checkpoint
 
 
@@ -162,7 +163,7 @@ def chosen_detector(cfg: SitlEvalConfig) -> dict:
     """The job's detector where it is not the models folder's ``ssd-vgg`` (a
     job of that one has no such keys, so its key is what it was before them)."""
     file = cfg.detector_file()
-    if cfg.detector == "ssd-vgg" and file == str(Path(cfg.models) / "ssd_vgg.pt"):
+    if cfg.detector == "ssd-vgg" and file == str(Path(cfg.models) / DETECTOR_FILE):
         return {}
     return {"detector": cfg.detector,
             "detector_file": None if file is None else str(Path(file).resolve())}
@@ -170,12 +171,8 @@ def chosen_detector(cfg: SitlEvalConfig) -> dict:
 
 def companion_args(job: dict) -> list[str]:
     """The job's ``vantage companion`` flags beyond the ports, models and mission."""
-    args = ["--threads", str(job["threads"])]
-    if "detector" in job:
-        args += ["--detector", job["detector"]]
-        if job["detector_file"] is not None:
-            args += ["--detector-file", job["detector_file"]]
-    return args
+    flags = detector_flags(job["detector"], job["detector_file"]) if "detector" in job else []
+    return ["--threads", str(job["threads"]), *flags]
 
 
 def sim_args(cfg: SitlEvalConfig) -> list[str]:
@@ -356,16 +353,16 @@ def job_key(job: dict) -> str:
     from perception.detection import source_files
 
     h = hashlib.sha256(json.dumps(job, sort_keys=True).encode())
-    for name in ("ssd_vgg.pt", "nav_proposed.pt", "nav_classification.pt"):
-        p = Path(job["models"]) / name
+    # the models by name (so a job's key is the same wherever the folder is), a
+    # chosen detector's files by path
+    files = [(name, Path(job["models"]) / name)
+             for name in (DETECTOR_FILE, *NAV_FILES.values())]
+    if "detector" in job:
+        files += [(str(p), p) for p in source_files(job["detector"], job["detector_file"])]
+    for label, p in files:
         if p.exists():
             st = p.stat()
-            h.update(f"{name}:{st.st_size}:{st.st_mtime_ns}".encode())
-    if "detector" in job:
-        for p in source_files(job["detector"], job["detector_file"]):
-            if p.exists():
-                st = p.stat()
-                h.update(f"{p}:{st.st_size}:{st.st_mtime_ns}".encode())
+            h.update(f"{label}:{st.st_size}:{st.st_mtime_ns}".encode())
     return h.hexdigest()[:16]
 
 

@@ -43,6 +43,15 @@ def start_sim(world: str, world_seed: int, log_path: Path, speed_factor: float =
     return proc, api, video
 
 
+def detector_flags(name: str, file: str | Path | None) -> list[str]:
+    """``vantage companion``'s ``--detector`` / ``--detector-file`` for detector
+    ``name`` from ``file``; none for the models folder's ``ssd-vgg`` (no file)."""
+    if name == "ssd-vgg" and file is None:
+        return []
+    return ["--detector", name] + ([] if file is None else
+                                   ["--detector-file", str(Path(file).resolve())])
+
+
 def start_companion(api: int, video: int, models: str | Path, mission: str | Path,
                     out: str | Path, extra: list[str] | None = None) -> subprocess.Popen:
     """``vantage companion --mission FILE`` on the sim's ports, output piped (text)."""
