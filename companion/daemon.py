@@ -187,6 +187,8 @@ def run_folder(out: Path | None, name: str) -> Path:
 
 def serve(args, mission=None) -> int:
     """Shared by ``vantage companion`` and ``vantage mission run``."""
+    from perception.train_nav import other_detector
+
     from .models import DETECTOR_FILE, check_labels, load_detector, load_policy
 
     threads = getattr(args, "threads", None) or default_threads()
@@ -210,6 +212,11 @@ def serve(args, mission=None) -> int:
         for kind, step in mission.steps:
             if kind == "perceive":
                 policy_for(step.policy)
+    source = getattr(args, "detector_file", None) or (
+        Path(args.models) / DETECTOR_FILE if detector.name == "ssd-vgg" else None)
+    for policy in policies.values():
+        if (why := other_detector(policy, detector.name, source)) is not None:
+            log.warning(why)
     key = load_key(args.signing_key) if args.signing_key else None
     folder = run_folder(args.out, "companion" if mission is None else f"mission-{mission.name}")
     label = getattr(args, "label", "car") if mission is None else next(
@@ -218,8 +225,6 @@ def serve(args, mission=None) -> int:
     stop = threading.Event()
     session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
     session.vehicle.on_event = recorder.event
-    source = getattr(args, "detector_file", None) or (
-        Path(args.models) / DETECTOR_FILE if detector.name == "ssd-vgg" else None)
     print(f"vantage companion: {args.connect}, video udp {session.video.port}, detector "
           f"{detector.name}{f' ({source})' if source else ''}, run folder {folder}", flush=True)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from dataclasses import asdict
@@ -31,6 +32,8 @@ from .detection import DetectorChoice, ground_truth_confidence
 from .episodes import Episode, summarize
 from .manifold import viewpoint_pose, visible_box
 from .viewpoints import trajectory
+
+log = logging.getLogger(__name__)
 
 
 class TeleportEvalConfig(DetectorChoice):
@@ -184,6 +187,7 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
 
     from .detection import from_file
     from .navigation import BASELINES
+    from .train_nav import other_detector
 
     range_ref = cfg.policies.get("proposed") or _default_nav_ref()
     # every policy is built (its checkpoint checked) before the detector and the first render
@@ -191,6 +195,10 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
                 if name == "oracle" else
                 build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
+    warnings = [] if detector is not None else [
+        why for p in policies.values() if (why := other_detector(p, cfg.detector, cfg.checkpoint))]
+    for why in warnings:
+        log.warning(why)
     detector = detector or from_file(cfg.detector, cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
     spawn_list = spawns(cfg, detector, bar)
@@ -207,7 +215,7 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
     out = Path(out)
     result = {"mode": "teleport", "config": cfg.model_dump(mode="json"), "table": table,
               "paper_table": PAPER_TABLE_I, "command": command or " ".join(sys.argv),
-              "spawns": spawn_list, "episodes": episodes}
+              "warnings": warnings, "spawns": spawn_list, "episodes": episodes}
     write_text_atomic(out / "teleport.json", json.dumps(result, indent=2))
     write_text_atomic(out / "teleport.md", markdown_table(table, "teleport"))
     write_text_atomic(out / "teleport_episodes.csv", episodes_csv(spawn_list, episodes))

@@ -182,6 +182,10 @@ def to_tensor(images: Sequence[np.ndarray]) -> torch.Tensor:
 
 class Policy:
     name = "policy"
+    #: what the policy's network learnt (train nav's "manifold" record: the
+    #: manifold's command, config and its detector's file sha256s); None for a
+    #: policy without a network or one trained before the record existed
+    manifold: dict | None = None
 
     def propose(self, image: np.ndarray) -> tuple[float, float]:
         raise NotImplementedError

@@ -36,6 +36,7 @@ from pydantic import Field
 from vantage.artifacts import (
     UnreadableFile,
     error_line,
+    file_sha256,
     load_torch_file,
     load_training_state,
     write_bytes_atomic,
@@ -399,7 +400,9 @@ def load_policy(path: str | Path, device: str = "cpu"):
     if blob["model"] == "proposed":
         net = ProposalNet(hw, crop)
         net.load_state_dict(state)
-        return ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
+        policy = ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
+        policy.manifold = blob.get("manifold")
+        return policy
     try:
         moves = DiscreteMoves(**blob["moves"])
     except TypeError:
@@ -408,7 +411,31 @@ def load_policy(path: str | Path, device: str = "cpu"):
                             "--model classification)") from None
     net = MoveClassifier(internal_hw=hw, crop_hw=crop)
     net.load_state_dict(state)
-    return ClassificationPolicy(net, moves, device)
+    policy = ClassificationPolicy(net, moves, device)
+    policy.manifold = blob.get("manifold")
+    return policy
+
+
+def other_detector(policy, name: str, path: str | Path | None) -> str | None:
+    """Why ``policy``'s network may not suit detector ``name`` built from
+    ``path``: it learnt the confidence manifold of a detector made of other
+    files (train nav's record of the manifold's detector.json, compared by
+    sha256, so a copied or moved file still matches). None where they match or
+    the network has no record (one trained before 21 Dec)."""
+    from .detection import source_files
+
+    learnt = (getattr(policy, "manifold", None) or {}).get("detector_files")
+    if not learnt:
+        return None
+    files = {p: file_sha256(p) for p in source_files(name, path) if p.is_file()}
+    if sorted(learnt.values()) == sorted(files.values()):
+        return None
+    then = ", ".join(f"{p} sha256 {h[:8]}" for p, h in learnt.items())
+    now = ", ".join(f"{p} sha256 {h[:8]}" for p, h in files.items()) or "no file"
+    return (f"the {policy.name} network learnt the confidence manifold of another detector "
+            f"({then}), not of {name} ({now}); its proposals may not raise this detector's "
+            "confidence: build the manifold with this detector and train nav again "
+            "(make nav-models)")
 
 
 def setup(parser: argparse.ArgumentParser):

@@ -250,3 +250,33 @@ def test_trajectory_of_a_pure_rotation_never_divides_by_the_empty_radial_leg():
             pts = trajectory(0.3, r, rot, trans, min_radius_m=min_r)
             assert all(rr == pytest.approx(r) for _, rr in pts)
             assert pts[-1][0] == pytest.approx(float(wrap_angle(0.3 + rot)))
+
+
+def test_a_network_says_when_it_learnt_another_detectors_manifold(tmp_path):
+    """train nav records the sha256 of the manifold's detector files; the
+    companion and the teleport evaluation compare it with the detector they
+    run (by content, so a copied checkpoint still matches)."""
+    from perception.train_nav import NAV_FORMAT, load_policy, other_detector, save_nav
+    from vantage.artifacts import file_sha256
+
+    (tmp_path / "det.pt").write_bytes(b"the detector the manifold was built with")
+    (tmp_path / "copy.pt").write_bytes((tmp_path / "det.pt").read_bytes())
+    (tmp_path / "retrained.pt").write_bytes(b"a detector trained again")
+    record = {"detector_files": {"models/ssd_vgg.pt": file_sha256(tmp_path / "det.pt")}}
+    save_nav(tmp_path / "p.pt", ProposalNet(), {
+        "format": NAV_FORMAT, "model": "proposed", "manifold": record,
+        "normalizer": {"max_rotation_rad": 1.5, "max_translation_m": 30.0}})
+    policy = load_policy(tmp_path / "p.pt")
+    assert policy.manifold == record
+    assert other_detector(policy, "ssd-vgg", tmp_path / "copy.pt") is None
+    why = other_detector(policy, "ssd-vgg", tmp_path / "retrained.pt")
+    then, now = file_sha256(tmp_path / "det.pt")[:8], file_sha256(tmp_path / "retrained.pt")[:8]
+    assert why.startswith("the proposed network learnt the confidence manifold of another "
+                          f"detector (models/ssd_vgg.pt sha256 {then}), not of ssd-vgg "
+                          f"({tmp_path / 'retrained.pt'} sha256 {now})")
+    assert "train nav again" in why
+    assert "no file" in other_detector(policy, "hog-person", None)
+    # a network from before the record, and the baselines, say nothing
+    assert other_detector(StaticPolicy(), "ssd-vgg", tmp_path / "retrained.pt") is None
+    policy.manifold = {"command": "vantage manifold build", "detector_files": None}
+    assert other_detector(policy, "ssd-vgg", tmp_path / "retrained.pt") is None
