@@ -29,29 +29,24 @@ bench: $(STAMP)
 
 # Rebuild the shipped detector from scratch: the dataset of 128
 # appearance-randomised training worlds (configs/detection/train_dr128.yaml: each
-# seed draws its ground and car layout, 22,400 train + 600 val images, ~10 min
-# with 2 workers on 18 Dec), then 5 epochs from scratch with anchors fitted to the
-# training boxes, the top-down path, each box's 4 best anchors matched
-# (--match-topk 4) and the dataset's ignored regions left out (--crowd ignore),
-# the defaults, at wider layers than the default (--widths 16 32 48 64 96
-# --extra-width 96), every decoded training image kept in memory (--cache-mb
-# 8000: 6.8 GB). Shipped since 18 Dec 19:00: 0.860 within 30 m on its val
-# worlds, 0.832 on the evaluation worlds (the thirty-two worlds' detector, 10
-# epochs over the same number of steps: 0.864, 0.800); with box voting after
-# NMS (the default since 20 Dec, in the checkpoint's config) 0.870 and 0.840. 60.3 min on 2 cores
-# (18 Dec 17:10-18:10, 602-770 s an epoch) (models/README.md, "A hundred and
-# twenty-eight worlds, five epochs").
-# `--config configs/detection/train_dr32.yaml --epochs 10` trains the detector
-# shipped before it, on thirty-two worlds.
-# Then its second stage (perception.refine; the shipped detector is two-stage
-# since 20 Dec 23:40): a small network that looks again at each frame's 24
-# best detections, up close, and gives its class and a box correction, trained
-# 4 epochs on the first stage's own detections of every second training image,
-# written into models/ssd_vgg.pt beside the first stage and calibrated again
-# (models/README.md, "A second stage"): 0.936 within 30 m on the val worlds.
+# seed draws its ground and car layout, 22,400 train + 600 val images, 10 min
+# with 2 workers on 21 Dec), then 3 epochs of the first stage from scratch with
+# anchors fitted to the training boxes, the top-down path, each box's 4 best
+# anchors matched (--match-topk 4), the dataset's ignored regions left out
+# (--crowd ignore) and box voting after NMS, the defaults, at wider layers than
+# the default (--widths 16 32 48 64 96 --extra-width 96), every decoded training
+# image kept in memory (--cache-mb 8000: 6.8 GB); then its second stage
+# (perception.refine): a small network that looks again at each frame's 24 best
+# detections, up close, and gives its class and a box correction, trained 4
+# epochs on the first stage's own detections of every second training image,
+# written into models/ssd_vgg.pt beside the first stage and calibrated again.
+# Shipped since 21 Dec 13:40: 44.2 min of training on 2 cores (21 Dec
+# 12:29-13:13: first stage 34.6, second 9.6; issue 5's limit 60), 0.921 within
+# 30 m on the val worlds (models/README.md, "Three epochs, timed: shipped").
+# `--epochs 5` trains the detector shipped before it (0.936; 60.3 + 22.6 min).
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
-	$(BIN)/vantage train detector --data data/detection_dr128 --out models/ssd_vgg.pt --epochs 5 \
+	$(BIN)/vantage train detector --data data/detection_dr128 --out models/ssd_vgg.pt --epochs 3 \
 		--widths 16 32 48 64 96 --extra-width 96 --cache-mb 8000
 	$(BIN)/vantage train refiner --data data/detection_dr128 --detector models/ssd_vgg.pt
 

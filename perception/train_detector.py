@@ -54,7 +54,7 @@ ZOOM_KEEP = 0.5
 class TrainConfig(StrictModel):
     data: str = Field(description="dataset folder with train.json, val.json, images/")
     out: str = "models/ssd_vgg.pt"
-    epochs: int = Field(5, ge=1, le=1000)
+    epochs: int = Field(3, ge=1, le=1000)
     batch_size: int = Field(16, ge=1, le=256)
     lr: float = Field(2e-3, gt=0, le=1)
     weight_decay: float = Field(1e-4, ge=0)
@@ -697,9 +697,9 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--out", default="models/ssd_vgg.pt",
                         help="the checkpoint to write, its sidecar .json, .log.csv and plots "
                              "beside it (default models/ssd_vgg.pt)")
-    parser.add_argument("--epochs", type=int, default=5,
+    parser.add_argument("--epochs", type=int, default=3,
                         help="passes over the train split, one one-cycle schedule across them "
-                             "(default 5, the shipped detector's: 60 min on 2 cores, 18 Dec)")
+                             "(default 3, the shipped detector's: 34.6 min on 2 cores, 21 Dec)")
     parser.add_argument("--batch-size", type=int, default=16, help="images a step (default 16)")
     parser.add_argument("--lr", type=float, default=2e-3,
                         help="the one-cycle schedule's peak learning rate (default 0.002)")

@@ -339,6 +339,10 @@ def _unlike_frames() -> dict[str, np.ndarray]:
     frames["noise"] = rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8)
     frames["grey"] = np.full((240, 420, 3), 128, dtype=np.uint8)
     frames["black"] = np.zeros((240, 420, 3), dtype=np.uint8)
+    # a frame the shipped detector finds nothing in at all (not even a box it
+    # scores 0): the grey one was, until the detector of 21 Dec 13:40; this
+    # green is one of 15 of 300 random flat colours empty for it
+    frames["green"] = np.full((240, 420, 3), (96, 193, 81), dtype=np.uint8)
     frames["sky over ground"] = np.concatenate(
         [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),
          rng.integers(60, 120, size=(120, 420, 3), dtype=np.uint8)])
@@ -362,7 +366,8 @@ def test_shipped_detector_in_onnxruntime_detects_what_it_detects_in_pytorch(tmp_
     frames = _unlike_frames()
     want = {name: torch_det.detect(im) for name, im in frames.items()}
     # what makes the frames unlike each other (and unlike the traced one)
-    assert len(want["grey"]) == 0 and 0 < len(want["black"]) < torch_det.refine.config.max_boxes
+    assert len(want["green"]) == 0 and 0 < len(want["black"]) < torch_det.refine.config.max_boxes
+    assert len(want["grey"]) == torch_det.refine.config.max_boxes
     assert len({len(d) for d in want.values()}) >= 5
     near = want["world from (-5.0, -3.0, -6.0)"]
     assert {d.label for d in near if d.score > 0.9} == {"car", "person"}

@@ -69,15 +69,14 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
-    # eval world 200, target 0, from just west of north, 23 m: clear of trees
-    # (see flight_plans), and below 0.9 for the shipped detector (teleport, 6 m up:
-    # the first stage before box voting 0.38, its neighbours 0.05 rad and 1 m away
-    # 0.28-0.83; the two-stage detector of 20 Dec 0.889, neighbours 0.82-0.97: the
-    # test asks only that the flights run, not that they start unsure). The view used
-    # until 18 Dec ~19:00 (0.05 rad, 28 m; 0.55 with the detector shipped
-    # before) reads 0.88 with it, and its neighbours 0.0-0.97.
-    spawn_list = [{"world_seed": 200, "target": 0, "angle_rad": 6.1332, "radius_m": 23.0,
-                   "initial": 0.38}]
+    # eval world 200, target 11, from east by north (81 deg), 24 m: clear of trees
+    # (see flight_plans), and below 0.9 for the shipped detector of 21 Dec 13:40
+    # (teleport, 6 m up: 0.53, its neighbours 0.05 rad and 1 m away 0.71-0.85), so
+    # that the companion triggers. The view used until then (target 0, 6.13 rad,
+    # 23 m; 0.38 for the first stage before box voting, 0.889 for the detector of
+    # 20 Dec) is sure for this one: both jobs ended not_triggered.
+    spawn_list = [{"world_seed": 200, "target": 11, "angle_rad": 1.4158, "radius_m": 24.29,
+                   "initial": 0.53}]
     plans = ev.flight_plans(cfg, spawn_list)
     assert plans[0]["blocked"] is None, plans[0]
     seen = []
