@@ -189,7 +189,7 @@ def serve(args, mission=None) -> int:
     """Shared by ``vantage companion`` and ``vantage mission run``."""
     from perception.train_nav import other_detector
 
-    from .models import DETECTOR_FILE, check_labels, load_detector, load_policy
+    from .models import check_labels, detector_source, load_detector, load_policy
 
     threads = getattr(args, "threads", None) or default_threads()
     if threads < 1:
@@ -212,8 +212,7 @@ def serve(args, mission=None) -> int:
         for kind, step in mission.steps:
             if kind == "perceive":
                 policy_for(step.policy)
-    source = getattr(args, "detector_file", None) or (
-        Path(args.models) / DETECTOR_FILE if detector.name == "ssd-vgg" else None)
+    source = detector_source(args.models, detector.name, getattr(args, "detector_file", None))
     for policy in policies.values():
         if (why := other_detector(policy, detector.name, source)) is not None:
             log.warning(why)

@@ -21,6 +21,15 @@ class ModelMissing(CompanionError):
         super().__init__(f"{path} is missing; make it with: {how}")
 
 
+def detector_source(models_dir: str | Path, name: str,
+                    path: str | Path | None) -> Path | None:
+    """The file detector ``name`` is built from: ``path`` where given, else the
+    models folder's ``ssd_vgg.pt`` for ``ssd-vgg`` (None for ``hog-person``)."""
+    if path is not None:
+        return Path(path)
+    return Path(models_dir) / DETECTOR_FILE if name == "ssd-vgg" else None
+
+
 def load_detector(models_dir: str | Path, threads: int | None = None, name: str = "ssd-vgg",
                   path: str | Path | None = None):
     """The shipped detector, or detector ``name`` from its own file ``path``
@@ -29,11 +38,10 @@ def load_detector(models_dir: str | Path, threads: int | None = None, name: str 
     navigation network, in this process too, uses the same setting)."""
     from perception.detection import from_file
 
-    if name == "ssd-vgg" and path is None:
-        path = Path(models_dir) / DETECTOR_FILE
-        if not path.exists():
-            raise ModelMissing(path, MAKE_DETECTOR)
-    return from_file(name, path, threads=threads)
+    source = detector_source(models_dir, name, path)
+    if path is None and source is not None and not source.exists():
+        raise ModelMissing(source, MAKE_DETECTOR)
+    return from_file(name, source, threads=threads)
 
 
 def check_labels(detector, labels) -> None:

@@ -195,11 +195,15 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
                 if name == "oracle" else
                 build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
-    warnings = [] if detector is not None else [
-        why for p in policies.values() if (why := other_detector(p, cfg.detector, cfg.checkpoint))]
+    # a detector passed in has no files to compare; one built here is checked first
+    # (a missing file is its own error, not a warning)
+    warnings = [] if detector is not None else None
+    detector = detector or from_file(cfg.detector, cfg.checkpoint)
+    if warnings is None:
+        warnings = [why for p in policies.values()
+                    if (why := other_detector(p, cfg.detector, cfg.checkpoint))]
     for why in warnings:
         log.warning(why)
-    detector = detector or from_file(cfg.detector, cfg.checkpoint)
     bar = tqdm(total=cfg.episodes, desc="spawns", disable=not progress)
     spawn_list = spawns(cfg, detector, bar)
     bar.close()

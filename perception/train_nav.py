@@ -401,17 +401,16 @@ def load_policy(path: str | Path, device: str = "cpu"):
         net = ProposalNet(hw, crop)
         net.load_state_dict(state)
         policy = ProposalPolicy(net, LabelNormalizer(**blob["normalizer"]), device)
-        policy.manifold = blob.get("manifold")
-        return policy
-    try:
-        moves = DiscreteMoves(**blob["moves"])
-    except TypeError:
-        raise DetectorError(f"{path}: its move set ({', '.join(sorted(blob['moves']))}) is "
-                            "from an earlier Vantage; retrain it (vantage train nav "
-                            "--model classification)") from None
-    net = MoveClassifier(internal_hw=hw, crop_hw=crop)
-    net.load_state_dict(state)
-    policy = ClassificationPolicy(net, moves, device)
+    else:
+        try:
+            moves = DiscreteMoves(**blob["moves"])
+        except TypeError:
+            raise DetectorError(f"{path}: its move set ({', '.join(sorted(blob['moves']))}) "
+                                "is from an earlier Vantage; retrain it (vantage train nav "
+                                "--model classification)") from None
+        net = MoveClassifier(internal_hw=hw, crop_hw=crop)
+        net.load_state_dict(state)
+        policy = ClassificationPolicy(net, moves, device)
     policy.manifold = blob.get("manifold")
     return policy
 
