@@ -3,6 +3,7 @@ a camera stream that stalls. (Detector and policy: TEST DOUBLES from companionki
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import threading
@@ -109,7 +110,6 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
     killed (SIGKILL) once it is flying Phase 3's arc. The vehicle's own failsafe:
     offboard loss -> Hold at once, then COM_OBL_RC_ACT = 4 (Land) after
     COM_FAIL_ACT_T, landed and disarmed, no collision."""
-    import json
     import signal
     from pathlib import Path
 
@@ -139,20 +139,29 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
             assert ack is not None and ack.param_id == name and ack.param_value == wire, ack
         comp = start_companion(api, video, REPO / "models",
                                REPO / "mission" / "examples" / "demo.yaml", tmp_path / "run")
+        said: list[str] = []  # read all along: a full pipe would stall the companion
+        threading.Thread(target=lambda: said.extend(comp.stdout), daemon=True).start()
         events = Path(tmp_path / "run" / "events.jsonl")
         deadline = time.monotonic() + 240
-        mid_arc, mode_before = False, None
+        mid_arc, mode_before, texts_before = False, None, []
         while time.monotonic() < deadline and not mid_arc and comp.poll() is None:
             time.sleep(0.2)
-            # only what the vehicle says after the kill is kept below; before it, the mode
+            # only what the vehicle says after the kill is checked below; before it, the
+            # mode (and its texts, for a failure's message)
             while (m := gcs.recv_match(blocking=False)) is not None:
                 if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
                     mode_before = mavutil.mode_string_v10(m)
-            if events.exists():
-                mid_arc = any(json.loads(x).get("kind") == "goto" and
-                              json.loads(x).get("waypoint") == "a2"
-                              for x in events.read_text().splitlines() if x.strip())
-        assert mid_arc, "the companion never flew Phase 3"
+                elif m.get_type() == "STATUSTEXT":
+                    texts_before.append(m.text)
+            mid_arc = any(e["kind"] == "goto" and e.get("waypoint") == "a2"
+                          for e in _written(events))
+        if not mid_arc:
+            seen = [{k: e[k] for k in ("kind", "view", "waypoint", "confidence", "outcome",
+                                        "step", "error") if k in e}
+                    for e in _written(events)]
+            pytest.fail(f"the companion never flew Phase 3 (exit {comp.poll()}, mode "
+                        f"{mode_before}); the vehicle said {texts_before}; the companion's "
+                        f"events: {seen}; its output's end: {''.join(said[-15:])}")
         os.killpg(comp.pid, signal.SIGKILL)
         comp.wait(10)
         modes, texts, armed = [], [], True
@@ -182,3 +191,12 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
             stop(comp, signal.SIGKILL)
         stop(sim)
         gcs.close()
+
+
+def _written(events) -> list[dict]:
+    """The events the companion has written so far: whole lines only (it may be
+    writing the next one)."""
+    if not events.exists():
+        return []
+    text = events.read_text()
+    return [json.loads(x) for x in text[:text.rfind("\n") + 1].splitlines() if x.strip()]
