@@ -168,14 +168,18 @@ def setup(parser: argparse.ArgumentParser):
     add_common(parser)
     parser.add_argument("--mission", type=Path, default=None, help="fly this mission YAML")
     parser.add_argument("--label", default="car", help="class of the object of interest")
-    parser.add_argument("--policy", default="proposed", choices=POLICIES)
+    parser.add_argument("--policy", default="proposed", choices=POLICIES,
+                        help="where to fly next when unsure (default proposed: "
+                             "MODELS/nav_proposed.pt)")
     parser.add_argument("--threshold", type=float, default=0.9, help="p_thres")
     parser.add_argument("--trigger-frames", type=int, default=5,
                         help="unsure detections in a row that start active perception")
     parser.add_argument("--detect-hz", type=float, default=None,
                         help="detect at most this often (sim time) while watching; "
                              "default: every camera frame")
-    parser.add_argument("--max-runs", type=int, default=1)
+    parser.add_argument("--max-runs", type=int, default=1,
+                        help="without --mission: active-perception runs before it exits "
+                             "(default 1)")
     return run_cli
 
 

@@ -32,8 +32,10 @@ Still: <a href="/latest.jpg">latest.jpg</a></p>
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--port", type=int, default=DEFAULT_VIDEO_PORT, help="UDP port to read")
     parser.add_argument("--bind", default="0.0.0.0", help="UDP address to listen on")
-    parser.add_argument("--http-port", type=int, default=8090)
-    parser.add_argument("--http-bind", default="127.0.0.1")
+    parser.add_argument("--http-port", type=int, default=8090,
+                        help="port of the browser page (default 8090)")
+    parser.add_argument("--http-bind", default="127.0.0.1",
+                        help="address it serves on (default 127.0.0.1: this machine only)")
     parser.add_argument("--save", default=None, help="write frames as PNG here instead")
     parser.add_argument("--count", type=int, default=30, help="frames to save (with --save)")
     parser.add_argument("--timeout", type=float, default=10.0,

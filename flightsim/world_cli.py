@@ -32,30 +32,33 @@ CELL_CAPTION_PX = 14
 def setup(parser: argparse.ArgumentParser):
     sub = parser.add_subparsers(dest="world_cmd", metavar="ACTION", required=True)
     s = sub.add_parser("sheet", help="write a contact sheet PNG of train and eval renders")
-    s.add_argument("--out", default="out/contact_sheet.png")
+    s.add_argument("--out", default="out/contact_sheet.png", help="PNG to write")
     s.add_argument("--worlds", nargs="+", default=["train", "eval"],
                    help="world names or YAML paths")
-    s.add_argument("--world-seed", type=int, default=1)
+    s.add_argument("--world-seed", type=int, default=1, help="layout seed (default 1)")
     r = sub.add_parser("render", help="render one view (teleport) to a PNG, boxes drawn")
-    r.add_argument("--world", default="train")
-    r.add_argument("--world-seed", type=int, default=1)
+    r.add_argument("--world", default="train",
+                   help="configs/worlds/NAME.yaml or a .yaml path (default train)")
+    r.add_argument("--world-seed", type=int, default=1, help="layout seed (default 1)")
     r.add_argument("--eye", type=float, nargs=3, required=True, metavar=("N", "E", "D"),
                    help="camera position, local NED, m (D negative = up)")
     r.add_argument("--look-at", type=float, nargs=3, metavar=("N", "E", "D"),
                    help="point to look at (default: target --target)")
     r.add_argument("--target", type=int, default=0, help="target id to look at")
-    r.add_argument("--out", default="out/render.png")
+    r.add_argument("--out", default="out/render.png", help="PNG to write")
     i = sub.add_parser("info", help="print a layout's contents as JSON")
-    i.add_argument("--world", default="train")
-    i.add_argument("--world-seed", type=int, default=1)
+    i.add_argument("--world", default="train",
+                   help="configs/worlds/NAME.yaml or a .yaml path (default train)")
+    i.add_argument("--world-seed", type=int, default=1, help="layout seed (default 1)")
     st = sub.add_parser("stream", help="stream a camera orbiting a target (UDP frames)")
-    st.add_argument("--world", default="train")
-    st.add_argument("--world-seed", type=int, default=1)
-    st.add_argument("--host", default="127.0.0.1")
-    st.add_argument("--port", type=int, default=DEFAULT_VIDEO_PORT)
-    st.add_argument("--seconds", type=float, default=30.0)
-    st.add_argument("--radius", type=float, default=15.0)
-    st.add_argument("--altitude", type=float, default=6.0)
+    st.add_argument("--world", default="train",
+                    help="configs/worlds/NAME.yaml or a .yaml path (default train)")
+    st.add_argument("--world-seed", type=int, default=1, help="layout seed (default 1)")
+    st.add_argument("--host", default="127.0.0.1", help="where to send the frames")
+    st.add_argument("--port", type=int, default=DEFAULT_VIDEO_PORT, help="its UDP port")
+    st.add_argument("--seconds", type=float, default=30.0, help="how long (wall)")
+    st.add_argument("--radius", type=float, default=15.0, help="orbit radius, m")
+    st.add_argument("--altitude", type=float, default=6.0, help="orbit altitude, m")
     return run
 
 

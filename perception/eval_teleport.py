@@ -340,11 +340,14 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
                              "MODELS/ssd_vgg.pt) or an onnx adapter YAML; hog-person takes none")
     parser.add_argument("--threshold", type=float, default=None,
                         help="p_thres: trigger below it, report the share ending at/above it")
-    parser.add_argument("--out", default="out/eval")
+    parser.add_argument("--out", default="out/eval",
+                        help="folder for the table, the episodes and the plots (default "
+                             "out/eval)")
     parser.add_argument("--seed", type=int, default=0, help="spawns and random policy")
     parser.add_argument("--json", action="store_true",
                         help="print the table as one JSON object on the last line")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (for logs and CI)")
 
 
 def run_cli(args) -> int:

@@ -359,7 +359,8 @@ def setup(parser: argparse.ArgumentParser):
                              "detector writes one); hog-person takes none")
     parser.add_argument("--workers", type=int, default=2,
                         help="processes rendering and detecting (default 2: one per core)")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping

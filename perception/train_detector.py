@@ -769,7 +769,8 @@ def setup(parser: argparse.ArgumentParser):
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit; never "
                              "more than 70 %% of the memory available, with a warning)")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping

@@ -439,13 +439,15 @@ def other_detector(policy, name: str, path: str | Path | None) -> str | None:
 
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--manifold", default="data/manifold", help="manifold folder")
-    parser.add_argument("--model", choices=["proposed", "classification"], default="proposed")
+    parser.add_argument("--model", choices=["proposed", "classification"], default="proposed",
+                        help="proposed: the paper's regression network; classification: "
+                             "its baseline over discrete moves (default proposed)")
     parser.add_argument("--out", default=None, help="checkpoint (default models/nav_MODEL.pt)")
     parser.add_argument("--threshold", type=float, default=0.9,
                         choices=[0.7, 0.8, 0.9, 0.95, 0.98], help="label threshold")
-    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--epochs", type=int, default=20, help="at most (default 20)")
     parser.add_argument("--patience", type=int, default=4, help="early stopping, in epochs")
-    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--batch-size", type=int, default=16, help="(default 16)")
     parser.add_argument("--samples-per-target", type=int, default=None,
                         help="subsample each target's viewpoints to this many (seeded)")
     parser.add_argument("--internal-size", default="120x210", metavar="HxW",
@@ -461,7 +463,8 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--approach-expectile", type=float, default=0.5, metavar="TAU",
                         help="proposed: below 0.5, stopping short of the label's approach "
                              "costs more than flying past it (default 0.5: squared error)")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
         from vantage.configfile import validate_mapping

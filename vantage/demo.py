@@ -193,8 +193,9 @@ def _add_fly_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wind", type=float, nargs=3, default=(0.0, 0.0, 0.0),
                         metavar=("N", "E", "D"), help="steady wind, m/s NED")
     parser.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"],
-                        default="none")
-    parser.add_argument("--seed", type=int, default=0)
+                        default="none", help="Dryden turbulence (default none)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the turbulence and the sensors' noise (default 0)")
     parser.add_argument("--out", default="out/demo", help="output folder")
 
 

@@ -106,16 +106,26 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--models", default="models")
-    parser.add_argument("--mission", default=None, help="default mission/examples/demo.yaml")
-    parser.add_argument("--world", default="eval")
-    parser.add_argument("--world-seed", type=int, default=0)
-    parser.add_argument("--speed-factor", type=float, default=2.0)
+    parser.add_argument("--models", default="models",
+                        help="folder of the detector and navigation networks (default "
+                             "models: the shipped ones)")
+    parser.add_argument("--mission", default=None,
+                        help="mission YAML the companion flies (default "
+                             "mission/examples/demo.yaml)")
+    parser.add_argument("--world", default="eval",
+                        help="vantage sim --world: configs/worlds/NAME.yaml or a .yaml path "
+                             "(default eval, where the demo's car stands)")
+    parser.add_argument("--world-seed", type=int, default=0,
+                        help="its layout seed (default 0)")
+    parser.add_argument("--speed-factor", type=float, default=2.0,
+                        help="sim time per wall second (default 2.0)")
     parser.add_argument("--policy", default=None,
                         choices=POLICIES,
                         help="default: proposed (random if models/nav_proposed.pt is missing)")
-    parser.add_argument("--out", default="out/demo")
-    parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
+    parser.add_argument("--out", default="out/demo",
+                        help="folder for the logs and the companion's run (default out/demo)")
+    parser.add_argument("--timeout", type=float, default=900.0,
+                        help="wall seconds the companion may take (default 900)")
     parser.add_argument("--detector", default="ssd-vgg",
                         help="the companion's detector (as vantage companion --detector): "
                              "ssd-vgg (default: MODELS/ssd_vgg.pt), onnx, hog-person")

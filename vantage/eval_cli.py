@@ -31,11 +31,12 @@ def setup(parser: argparse.ArgumentParser):
     g.add_argument("--camera-fps", type=float, default=2.0,
                    help="camera rate in flight, frames per sim second (the companion "
                         "detects at the stops only; 30 as in the demo costs sim speed)")
-    g.add_argument("--spawns-per-job", type=int, default=5)
+    g.add_argument("--spawns-per-job", type=int, default=5,
+                   help="spawns of one world flown by one sim and companion (default 5)")
     g.add_argument("--wind", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
                    help="steady wind, m/s NED (where the air blows to)")
     g.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"],
-                   default=None)
+                   default=None, help="Dryden turbulence (default the vehicle file's)")
 
     def run(args) -> int:
         if args.mode == "sitl":
