@@ -52,8 +52,10 @@ models: $(STAMP)
 
 # Rebuild the navigation networks from the shipped detector (for the top-down
 # detector of 17 Dec 05:40 they ended >= 0.9 less often than the shipped pair,
-# which came from the detector of commit a382493; for the randomised detector
-# shipped at 12:40 they were not made yet; models/README.md): the training
+# which came from the detector of commit a382493; for the 3-epoch detector
+# shipped 21 Dec 13:40, 26 / 31 % of the teleport episodes against 86 / 95 %:
+# it is sure of more of the manifold, so its labels ask for short moves;
+# models/README.md): the training
 # manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~10 min on
 # 2 cores, 17 Dec), then the proposed network and the classification baseline (ResNet-18
 # at a 96x168 internal size, 120 views per target; see models/README.md). Labels
