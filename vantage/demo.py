@@ -195,7 +195,7 @@ def _add_fly_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"],
                         default="none", help="Dryden turbulence (default none)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the turbulence and the sensors' noise (default 0)")
+                        help="JSBSim's random seed: its turbulence (default 0)")
     parser.add_argument("--out", default="out/demo", help="output folder")
 
 
