@@ -195,11 +195,11 @@ def evaluate(cfg: TeleportEvalConfig, out: str | Path, progress: bool = True,
                 if name == "oracle" else
                 build_policy(name, range_ref if name in BASELINES else path, cfg.seed)
                 for name, path in cfg.policies.items()}
-    # a detector passed in has no files to compare; one built here is checked first
+    # a detector passed in has no files to compare; one built here is built first
     # (a missing file is its own error, not a warning)
-    warnings = [] if detector is not None else None
-    detector = detector or from_file(cfg.detector, cfg.checkpoint)
-    if warnings is None:
+    warnings = []
+    if detector is None:
+        detector = from_file(cfg.detector, cfg.checkpoint)
         warnings = [why for p in policies.values()
                     if (why := other_detector(p, cfg.detector, cfg.checkpoint))]
     for why in warnings:
