@@ -20,6 +20,7 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 test: lint
 	$(BIN)/python -m pytest
@@ -36,7 +37,7 @@ bench: $(STAMP)
 # (--crowd ignore) and box voting after NMS, the defaults, at wider layers than
 # the default (--widths 16 32 48 64 96 --extra-width 96), every decoded training
 # image kept in memory (--cache-mb 8000: 6.8 GB); then its second stage
-# (perception.refine): a small network that looks again at each frame's 24 best
+# (perception.detectors.refine): a small network that looks again at each frame's 24 best
 # detections, up close, and gives its class and a box correction, trained 4
 # epochs on the first stage's own detections of every second training image,
 # written into models/ssd_vgg.pt beside the first stage and calibrated again.

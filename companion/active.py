@@ -24,9 +24,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from flightsim.camera import project
-
-from .geometry import (
+from companion.frame_input import PosedFrame, VideoInput
+from companion.geometry import (
     SIZE_PRIOR_HEIGHT_M,
     Geofence,
     TargetTrack,
@@ -34,9 +33,9 @@ from .geometry import (
     localise,
     proposal_waypoints,
 )
-from .link import CompanionError
-from .vehicle import PilotOverride, Vehicle, VehicleCrashed
-from .video import PosedFrame, VideoInput
+from companion.link import CompanionError
+from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
+from vantage_shared.camera_model import project
 
 log = logging.getLogger(__name__)
 

@@ -8,7 +8,7 @@
   rejected).
 * :func:`proposal_waypoints`: a navigation proposal (rotation around the target,
   + clockwise seen from above; translation along the line of sight, − approach)
-  as a1…a4 and the end, from :func:`perception.viewpoints.trajectory`, each with
+  as a1…a4 and the end, from :func:`perception.navigation.viewpoints.trajectory`, each with
   the yaw and gimbal pitch that keep the target centred.
 * :func:`ground_swath_m`: how wide a strip of ground the camera sees across its
   direction of view (a search pattern's lane spacing).
@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightsim.camera import CameraPose, Intrinsics
-from flightsim.frames import quat_rotate
-from perception.viewpoints import trajectory
+from perception.navigation.viewpoints import trajectory
+from vantage_shared.camera_model import CameraPose, Intrinsics
+from vantage_shared.frames import quat_rotate
 
 #: typical object heights (m) for the size check
 SIZE_PRIOR_HEIGHT_M = {"car": 1.5, "person": 1.75}

@@ -19,20 +19,18 @@ of the vehicle's system.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, extensions) before pymavlink loads
 
 from pymavlink import mavutil  # noqa: E402
 
-from flightsim.mavlink_units import int32_to_param_float, param_float_to_int32  # noqa: E402
+from vantage_shared.mavlink_units import int32_to_param_float, param_float_to_int32  # noqa: E402
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink
@@ -81,21 +79,6 @@ def command_name(command: int | str) -> str:
         return command
     entry = mavlink.enums["MAV_CMD"].get(int(command))
     return f"{entry.name} ({command})" if entry is not None else str(command)
-
-
-def load_key(path: str | Path) -> bytes:
-    """A MAVLink 2 signing key: 64 hex digits, 32 raw bytes, or a passphrase
-    (SHA-256), as ``vantage sim --signing-key`` reads it."""
-    data = Path(path).read_bytes()
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode())
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    return hashlib.sha256(text).digest()
 
 
 Listener = Callable[[object], None]

@@ -17,10 +17,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from flightsim.frames import LocalFrame
-
-from .link import LinkTimeout, mavlink
-from .vehicle import HEARTBEAT_CONFIRM_S, PilotOverride, Vehicle
+from companion.link import LinkTimeout, mavlink
+from companion.vehicle import HEARTBEAT_CONFIRM_S, PilotOverride, Vehicle
+from vantage_shared.frames import LocalFrame
 
 log = logging.getLogger(__name__)
 

@@ -19,10 +19,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .geometry import SIZE_PRIOR_HEIGHT_M, TargetTrack, localise, look_angles
-from .link import CompanionError
-from .vehicle import Vehicle
-from .video import VideoInput
+from companion.frame_input import VideoInput
+from companion.geometry import SIZE_PRIOR_HEIGHT_M, TargetTrack, localise, look_angles
+from companion.link import CompanionError
+from companion.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 

@@ -19,20 +19,12 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from flightsim.statustext import StatustextAssembler, statustext_chunks
-
-from .link import CommandDenied, CompanionError, Link, LinkTimeout, mavlink
+from companion.link import CommandDenied, CompanionError, Link, LinkTimeout, mavlink
+from vantage_shared.px4_modes import landed_state_name, main_sub, mode_name
+from vantage_shared.statustext import StatustextAssembler, statustext_chunks
 
 log = logging.getLogger(__name__)
 
-# PX4 custom_mode = main << 16 | sub << 24 (px4_custom_mode.h)
-PX4_MODES: dict[tuple[int, int], str] = {
-    (1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (3, 1): "ORBIT", (5, 0): "ACRO",
-    (6, 0): "OFFBOARD", (7, 0): "STABILIZED", (4, 1): "READY", (4, 2): "TAKEOFF",
-    (4, 3): "HOLD", (4, 4): "MISSION", (4, 5): "RTL", (4, 6): "LAND",
-}
-MODE_MAIN_SUB = {name: ms for ms, name in PX4_MODES.items()}
-LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 POS_YAW_MASK = 0b100111111000  # SET_POSITION_TARGET_LOCAL_NED: position + yaw
 # a mode or arming change shows in the next HEARTBEAT (PX4 sends 1 Hz): 5 s holds four
 # or five, so a link losing 20 % of its packets misses them all once in 600-3,000
@@ -40,13 +32,6 @@ POS_YAW_MASK = 0b100111111000  # SET_POSITION_TARGET_LOCAL_NED: position + yaw
 HEARTBEAT_CONFIRM_S = 5.0
 # start_offboard: a vehicle unheard this long (wall seconds) is not asked again
 SILENT_AFTER_S = 3.0
-
-
-def mode_name(custom_mode: int) -> str:
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    if main in (1, 2, 5, 6, 7):
-        sub = 0
-    return PX4_MODES.get((main, sub), f"UNKNOWN({custom_mode:#x})")
 
 
 class PilotOverride(CompanionError):
@@ -321,7 +306,7 @@ class Vehicle:
                 self.crash = "vehicle in emergency state"
                 self._event("crash", reason=self.crash)
         elif t == "EXTENDED_SYS_STATE":
-            tm.landed_state = LANDED_STATES.get(m.landed_state, str(m.landed_state))
+            tm.landed_state = landed_state_name(m.landed_state)
         elif t == "HOME_POSITION":
             tm.home_lat_deg, tm.home_lon_deg = m.latitude / 1e7, m.longitude / 1e7
             tm.home_alt_amsl_m = m.altitude / 1000.0
@@ -410,15 +395,15 @@ class Vehicle:
 
     # ------------------------------------------------------------ actions
 
-    def say(self, text: str, severity: int = 6) -> None:
+    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         """STATUSTEXT from the companion, for the ground station (a long text in
-        MAVLink 2 chunks, :mod:`flightsim.statustext`)."""
+        MAVLink 2 chunks, :mod:`vantage_shared.statustext`)."""
         self._say_id = self._say_id % 65535 + 1
         for chunk, text_id, seq in statustext_chunks(text, self._say_id):
             self.link.send("statustext", severity, chunk, text_id, seq)
 
     def set_mode(self, name: str) -> None:
-        main, sub = MODE_MAIN_SUB[name]
+        main, sub = main_sub(name)
         self._expected_modes.add(name)
         try:
             self.link.command(mavlink.MAV_CMD_DO_SET_MODE,

@@ -8,8 +8,8 @@ the vehicle, so ``import flightsim`` stays free of pybullet.
 ``flightsim`` never imports ``perception`` or ``companion``.
 """
 
-from .config import VehicleConfig
-from .control import Setpoint
-from .sim import Simulation, VehicleState
+from flightsim.vehicle.config import VehicleConfig
+from flightsim.vehicle.control import Setpoint
+from flightsim.vehicle.sim import Simulation, VehicleState
 
 __all__ = ["Setpoint", "Simulation", "VehicleConfig", "VehicleState"]

@@ -26,10 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from .commander import Commander
-from .config import VehicleConfig
-from .mavlink_endpoint import MavlinkEndpoint, load_signing_key, px4_links
-from .sim import Simulation
+from flightsim.autopilot.commander import Commander
+from flightsim.mavlink.endpoint import MavlinkEndpoint
+from flightsim.mavlink.transport import px4_links
+from flightsim.vehicle.config import VehicleConfig
+from flightsim.vehicle.sim import Simulation
+from vantage_shared.mavlink_signing import load_signing_key
 
 log = logging.getLogger(__name__)
 
@@ -210,7 +212,7 @@ def vehicle_config(name: str, wind_ned_m_s=None, turbulence: str | None = None) 
         return config
     from pydantic import ValidationError
 
-    from .config import WindConfig
+    from flightsim.vehicle.config import WindConfig
 
     wind = config.wind.model_dump()
     if wind_ned_m_s is not None:
@@ -234,7 +236,7 @@ def run_cli(args: argparse.Namespace) -> int:
     sitl = Sitl(opts, vehicle_config(args.vehicle, args.wind, args.turbulence))
     attached = None
     if args.world is not None:
-        from .sitl_world import attach_world
+        from flightsim.sitl_world import attach_world
 
         try:
             attached = attach_world(sitl, args.world, seed=args.world_seed,

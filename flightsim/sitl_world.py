@@ -2,10 +2,10 @@
 
 :func:`attach_world` loads the pybullet world, then adds to the SITL loop
 
-* a :class:`~flightsim.video.CameraStreamer` (stamped frames on UDP, 5600 by
+* a :class:`~flightsim.camera.streamer.CameraStreamer` (stamped frames on UDP, 5600 by
   default, stamped with the sim clock that MAVLink's ``time_boot_ms`` /
   ``time_usec`` also carry),
-* a :class:`~flightsim.collision.CollisionChecker` (a crash is reported to the
+* a :class:`~flightsim.world.collision.CollisionChecker` (a crash is reported to the
   commander, which disarms and says so),
 * :class:`MavlinkCameraInfo` as ``commander.camera_info``, so
   CAMERA_INFORMATION / VIDEO_STREAM_INFORMATION are answered.
@@ -17,14 +17,14 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .camera import DEFAULT_VIDEO_PORT, CameraConfig, CameraInfo
-from .collision import CollisionChecker
-from .video import CameraStreamer
-from .world import World
+from flightsim.camera.streamer import CameraStreamer
+from flightsim.world.collision import CollisionChecker
+from flightsim.world.scene import World
+from vantage_shared.camera_model import DEFAULT_VIDEO_PORT, CameraConfig, CameraInfo
 
 
 class MavlinkCameraInfo:
-    """A :class:`~flightsim.commander.CameraInfoProvider` over a :class:`CameraInfo`
+    """A :class:`~flightsim.autopilot.commander.CameraInfoProvider` over a :class:`CameraInfo`
     (whose ``*_fields`` methods hold the MAVLink units), stamped with the sim clock."""
 
     def __init__(self, info: CameraInfo, clock_us=None):

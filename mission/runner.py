@@ -19,14 +19,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.active import ActiveConfig, ActivePerception, ActiveResult
+from companion.frame_input import VideoInput
 from companion.geometry import SIZE_PRIOR_HEIGHT_M, Geofence, ground_swath_m
 from companion.link import CompanionError
 from companion.orbit import OrbitResult, fly_orbit
 from companion.search import PATTERNS, Search, SearchConfig, SearchResult
 from companion.vehicle import PilotOverride, Vehicle, VehicleCrashed
-from companion.video import VideoInput
-
-from .schema import FC_FENCE_ACTIONS, Mission
+from mission.schema import FC_FENCE_ACTIONS, Mission
 
 log = logging.getLogger(__name__)
 

@@ -31,7 +31,7 @@ until the label is seen, localise it), ``land`` (timeout_s),
 
 Each step is a mapping with one key, the step's kind. :func:`load_mission`
 reports *every* problem as ``file: line N: field.path: reason``
-(:class:`vantage.configfile.ConfigError`).
+(:class:`vantage_shared.configfile.ConfigError`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from perception import POLICIES
-from vantage.configfile import ConfigError, StrictModel, read_yaml
+from vantage_shared.configfile import ConfigError, StrictModel, read_yaml
 
 
 class Takeoff(StrictModel):

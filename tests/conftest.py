@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vantage.net import free_udp_port
+from vantage_shared.net import free_udp_port
 
 
 class Harness:

@@ -1,4 +1,4 @@
-"""Pixel anchors fitted to boxes (perception.anchors) and their use in ssd-vgg."""
+"""Pixel anchors fitted to boxes (perception.detectors.anchors) and their use in ssd-vgg."""
 
 from dataclasses import replace
 
@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from perception.anchors import box_iou, coverage_report, fit_anchors, grid_anchors, positives
-from perception.ssd_vgg import (
+from perception.detectors.anchors import (
+    box_iou,
+    coverage_report,
+    fit_anchors,
+    grid_anchors,
+    positives,
+)
+from perception.detectors.ssd_vgg import (
     SSDVGGConfig,
     SSDVGGDetector,
     build_model,

@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from vantage.artifacts import (
+from vantage_shared.artifacts import (
     UnreadableFile,
     error_line,
     load_torch_file,

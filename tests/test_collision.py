@@ -3,9 +3,9 @@ import hashlib
 import pytest
 from worldkit import tiny_world_config
 
-from flightsim.camera import CameraPose
-from flightsim.collision import CollisionChecker
-from flightsim.world import World
+from flightsim.world.collision import CollisionChecker
+from flightsim.world.scene import World
+from vantage_shared.camera_model import CameraPose
 
 POLE = {"kind": "distractor", "style": "pole", "pos_ne_m": [10.0, 0.0]}
 

@@ -4,10 +4,10 @@ import math
 
 import pytest
 
-from flightsim.commander import Commander, Result
-from flightsim.control import Setpoint
-from flightsim.px4_modes import FlightMode
-from flightsim.sim import Simulation
+from flightsim.autopilot.commander import Commander, Result
+from flightsim.vehicle.control import Setpoint
+from flightsim.vehicle.sim import Simulation
+from vantage_shared.px4_modes import FlightMode
 
 
 def make():
@@ -212,7 +212,7 @@ def test_teleport_mode_places_the_vehicle_without_flying():
 
 
 def _item(seq, cmd, n=None, e=None, rel_alt=0.0, p1=0.0, frame=6):
-    from flightsim.mission import MissionItem
+    from flightsim.autopilot.auto_mission import MissionItem
 
     home = Simulation().fdm.frame if not hasattr(_item, "home") else _item.home
     _item.home = home

@@ -14,7 +14,7 @@ from companion.geometry import (
     look_angles,
     proposal_waypoints,
 )
-from flightsim.camera import CameraPose, Intrinsics, project
+from vantage_shared.camera_model import CameraPose, Intrinsics, project
 
 INTR = Intrinsics.from_hfov(420, 240, math.radians(78))
 
@@ -116,9 +116,9 @@ def test_geofence_clips_and_says_why():
 
 def test_target_hint_picks_the_detection_where_the_target_projects():
     from companion.active import ActiveConfig, ActivePerception
-    from companion.video import PosedFrame
-    from flightsim.stream import Frame
-    from perception.detection import Detection
+    from companion.frame_input import PosedFrame
+    from perception.detectors.registry import Detection
+    from vantage_shared.camera_stream import Frame
 
     hint = (20.0, 2.0, -0.75)
     pose = CameraPose.look_at((2.0, 2.0, -10.0), hint)

@@ -13,8 +13,9 @@ import pytest
 from pymavlink import mavutil
 
 from companion.link import COMPANION_COMPID, CommandDenied, Link, LinkTimeout
-from companion.vehicle import PilotOverride, Vehicle, mode_name
-from flightsim.statustext import StatustextAssembler, statustext_chunks
+from companion.vehicle import PilotOverride, Vehicle
+from vantage_shared.px4_modes import landed_state_name, mode_name
+from vantage_shared.statustext import StatustextAssembler, statustext_chunks
 
 mavlink = mavutil.mavlink
 OFFBOARD = 6 << 16
@@ -166,6 +167,10 @@ def test_mode_names_follow_px4_custom_mode():
     assert mode_name(HOLD) == "HOLD"
     assert mode_name((4 << 16) | (6 << 24)) == "LAND"
     assert mode_name(99 << 16).startswith("UNKNOWN")
+    assert mode_name((4 << 16) | (1 << 24)) == "READY"
+    assert mode_name((6 << 16) | (3 << 24)) == "OFFBOARD"  # a stray sub-mode is ignored
+    assert landed_state_name(1) == "ON_GROUND" and landed_state_name(4) == "LANDING"
+    assert landed_state_name(99) == "99"
 
 
 def test_pilot_override_stops_the_streamer_and_yields(pair):
@@ -280,7 +285,7 @@ def test_streamer_logs_which_goal_each_setpoint_carried(pair):
 
 
 def test_e2e_latency_is_to_the_first_setpoint_with_that_frames_decision():
-    from companion.bench import _latencies
+    from vantage.bench.bench_e2e import _latencies
 
     sends = [(1, 10.00), (1, 10.04), (3, 10.08), (4, 10.12)]
     # frame at 10.01 decided gen 2 -> first send with gen >= 2 is at 10.08;
@@ -290,7 +295,7 @@ def test_e2e_latency_is_to_the_first_setpoint_with_that_frames_decision():
 
 
 def test_link_loss_is_noticed_and_recovered():
-    from companion.daemon import Session
+    from vantage.daemon import Session
 
     port = free_port()
     session = Session(f"udpin:127.0.0.1:{port}", video_port=0, link_loss_s=0.5)
@@ -321,7 +326,8 @@ def test_say_sends_statustext_long_ones_in_chunks(pair):
     v.say(text, 5)
     time.sleep(0.3)
     short, *chunks = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
-    assert short.severity == 5 and short.text == "AP: improved 0.42->0.58" and short.id == 0
+    assert short.severity == mavlink.MAV_SEVERITY_NOTICE
+    assert short.text == "AP: improved 0.42->0.58" and short.id == 0
     assert [(c.id, c.chunk_seq) for c in chunks] == [(2, 0), (2, 1)]
     assert "".join(c.text for c in chunks) == text
 
@@ -372,7 +378,7 @@ def test_retry_refused_because_already_done_counts_as_accepted(pair):
 
 
 def test_watch_takes_every_frame_or_one_per_detect_period():
-    from companion.daemon import next_frame_after
+    from vantage.daemon import next_frame_after
 
     assert next_frame_after(1_000_000, None) == 1_000_000  # the next frame, whatever it is
     # 10 Hz of a 30 Hz camera: frames stamped every 33 333 us; the first one

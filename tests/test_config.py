@@ -1,7 +1,7 @@
 import pytest
 
 from flightsim import VehicleConfig
-from vantage.configfile import ConfigError
+from vantage_shared.configfile import ConfigError
 
 
 def write(tmp_path, text):
@@ -56,10 +56,10 @@ def test_overrides_merge_nested(tmp_path):
 def test_every_shipped_world_dataset_and_manifold_config_validates():
     from pathlib import Path
 
-    from flightsim.worldconfig import load_world_config
-    from perception.dataset_detection import DetectionDatasetConfig
-    from perception.manifold import ManifoldConfig
-    from vantage.configfile import load_yaml
+    from flightsim.world.world_config import load_world_config
+    from perception.training.dataset_detection import DetectionDatasetConfig
+    from perception.training.manifold import ManifoldConfig
+    from vantage_shared.configfile import load_yaml
 
     root = Path(__file__).resolve().parents[1] / "configs"
     worlds = sorted((root / "worlds").glob("*.yaml"))

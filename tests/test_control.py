@@ -3,13 +3,13 @@ import math
 import pytest
 
 from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.control import (
+from flightsim.vehicle.control import (
     MOTOR_MAX_THRUST_N,
     Mixer,
     esc_to_thrust,
     thrust_to_esc,
 )
-from flightsim.fdm import MOTOR_ARM_M
+from flightsim.vehicle.fdm import MOTOR_ARM_M
 
 
 @pytest.mark.parametrize("bad", [
@@ -57,8 +57,8 @@ def test_thrust_curve_inverse():
 
 def _torques(f):
     """Torques (FRD) from per-motor thrusts, from the motor geometry directly."""
-    from flightsim.control import YAW_TORQUE_PER_THRUST_M
-    from flightsim.fdm import MOTOR_XY_FRD_M, MOTOR_YAW_SIGN
+    from flightsim.vehicle.control import YAW_TORQUE_PER_THRUST_M
+    from flightsim.vehicle.fdm import MOTOR_XY_FRD_M, MOTOR_YAW_SIGN
     tx = sum(-y * fi for (x, y), fi in zip(MOTOR_XY_FRD_M, f, strict=True))
     ty = sum(x * fi for (x, y), fi in zip(MOTOR_XY_FRD_M, f, strict=True))
     tz = sum(s * YAW_TORQUE_PER_THRUST_M * fi for s, fi in zip(MOTOR_YAW_SIGN, f, strict=True))

@@ -1,10 +1,10 @@
-"""The detection dataset's annotation rule (perception.dataset_detection.annotate)."""
+"""The detection dataset's annotation rule (perception.training.dataset_detection.annotate)."""
 from types import SimpleNamespace
 
 import pytest
 
-from flightsim.world import TargetTruth
-from perception.dataset_detection import DetectionDatasetConfig, annotate
+from flightsim.world.scene import TargetTruth
+from perception.training.dataset_detection import DetectionDatasetConfig, annotate
 
 
 def _truth(box, visible=1.0, in_frame=1.0, cls="person", target_id=0):
@@ -41,7 +41,7 @@ def test_small_and_unseen_boxes():
 
 
 def test_a_val_world_can_not_be_a_training_world(tmp_path):
-    from vantage.configfile import ConfigError, load_yaml
+    from vantage_shared.configfile import ConfigError, load_yaml
 
     bad = tmp_path / "leak.yaml"
     bad.write_text("world: train_dr\ntrain_seeds: [0, 1, 100]\nval_seeds: [100, 101]\n")
@@ -76,8 +76,8 @@ def _shards(out):
 def test_build_writes_coco_resumes_after_a_kill_and_refuses_another_config(tmp_path):
     from pycocotools.coco import COCO
 
-    from perception import dataset_detection as dd
-    from vantage.configfile import ConfigError
+    from perception.training import dataset_detection as dd
+    from vantage_shared.configfile import ConfigError
 
     cfg, out = _tiny_config(tmp_path), tmp_path / "ds"
     sidecar = dd.build(cfg, out, workers=1, progress=False, command="test")
@@ -118,8 +118,7 @@ def test_build_writes_coco_resumes_after_a_kill_and_refuses_another_config(tmp_p
 @pytest.mark.slow
 def test_worker_processes_and_ray_tasks_render_the_same_dataset(tmp_path):
     pytest.importorskip("ray")
-    from perception import dataset_detection as dd
-
+    from perception.training import dataset_detection as dd
     cfg = _tiny_config(tmp_path, images_per_world=30)  # two jobs of the train world
     dd.build(cfg, tmp_path / "one", workers=1, progress=False)
     dd.build(cfg, tmp_path / "pool", workers=2, progress=False)
@@ -137,9 +136,8 @@ def test_a_failed_ray_task_is_reported_and_the_other_jobs_are_kept(tmp_path, mon
     from contextlib import contextmanager
     from types import SimpleNamespace
 
-    from perception import dataset_detection as dd
-    from vantage import cluster
-
+    from perception.training import dataset_detection as dd
+    from vantage_shared import cluster
     class Ref:  # hashable, as Ray's object refs are
         def __init__(self, run, job):
             self.run, self.job = run, job

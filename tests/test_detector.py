@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from perception import detection
-from perception.calibration import (
+from perception.detectors import registry as detection
+from perception.detectors.calibration import (
     IsotonicCalibration,
     TemperatureCalibration,
     calibration_from_dict,
     expected_calibration_error,
     match_detections,
 )
-from perception.coco import CocoDetectionDataset, DatasetError, coco_dict, write_coco
-from perception.detection import Detection, DetectorError, ground_truth_confidence
-from perception.ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
+from perception.detectors.registry import Detection, DetectorError, ground_truth_confidence
+from perception.detectors.ssd_vgg import SSDVGGConfig, SSDVGGDetector, build_model, save_checkpoint
+from perception.training.coco import CocoDetectionDataset, DatasetError, coco_dict, write_coco
 
 TINY = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
 PIXEL_ANCHORS = (((6.0, 16.0), (20.0, 10.0)), ((30.0, 20.0),), ((60.0, 40.0),),
@@ -118,7 +118,7 @@ def test_frozen_ssd_gives_torchvision_ssd_detections(base):
 
 
 def test_vote_boxes_is_the_score_weighted_mean_of_overlapping_candidates():
-    from perception.ssd_infer import vote_boxes
+    from perception.detectors.ssd_decode import vote_boxes
 
     boxes = torch.tensor([[10.0, 10, 20, 30], [12, 10, 22, 30], [10, 15, 20, 35],
                           [100, 100, 110, 120], [11, 10, 21, 30]])
@@ -171,7 +171,7 @@ def test_ground_truth_confidence_rule():
 
 
 def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
-    from perception.train_detector import TrainConfig, train
+    from perception.training.train_detector import TrainConfig, train
 
     data = synthetic_dataset(tmp_path / "data")
     out = tmp_path / "model.pt"
@@ -210,7 +210,7 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
         train(cfg, progress=False)
     # bench detector --data: the shipped calibration's own error on that set; on
     # the val split it was fitted on, that is the in-sample error training saw
-    from perception.bench import bench_detector
+    from vantage.bench.bench_detector import bench_detector
 
     bench = bench_detector(str(out), data=str(data), frames=3)
     assert bench["ece_checkpoint_calibration"] == pytest.approx(
@@ -232,8 +232,8 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
 def test_warm_start_grows_a_stride4_map(tmp_path):
     """--init with --fine-width: a five-map checkpoint keeps its weights and
     anchors, and gains the stride-4 map, its anchors fitted beside the kept."""
-    from perception.ssd_vgg import load_checkpoint
-    from perception.train_detector import TrainConfig, train
+    from perception.detectors.ssd_vgg import load_checkpoint
+    from perception.training.train_detector import TrainConfig, train
 
     data = synthetic_dataset(tmp_path / "data")
     base_cfg = replace(TINY, anchor_wh_px=PIXEL_ANCHORS)
@@ -276,7 +276,7 @@ def _augmented(config=TINY):
     """A tiny model in training mode and an augmented ``_batch`` with its targets."""
     import random
 
-    from perception.train_detector import TrainConfig, augment_batch
+    from perception.training.train_detector import TrainConfig, augment_batch
 
     torch.manual_seed(0)
     model = build_model(config).train()
@@ -289,7 +289,7 @@ def _augmented(config=TINY):
 def test_augment_batch_is_the_per_image_jitter_in_channels_last():
     import random
 
-    from perception.train_detector import TrainConfig, augment_batch
+    from perception.training.train_detector import TrainConfig, augment_batch
 
     images, boxes, _ = _batch(n=6)
     mean, std = torch.tensor(TINY.image_mean), torch.tensor(TINY.image_std)
@@ -323,7 +323,7 @@ def test_match_anchors_is_ssds_matcher_and_topk_gives_small_boxes_more():
     from torchvision.models.detection._utils import SSDMatcher
     from torchvision.ops import box_iou
 
-    from perception.train_detector import MATCH_FLOOR_IOU, match_anchors
+    from perception.training.train_detector import MATCH_FLOOR_IOU, match_anchors
 
     # a stride-8 grid of three shapes, a person between its centres, two overlapping cars
     cy, cx = torch.meshgrid(torch.arange(4.0, 240, 8), torch.arange(4.0, 420, 8), indexing="ij")
@@ -353,7 +353,7 @@ def test_match_anchors_is_ssds_matcher_and_topk_gives_small_boxes_more():
 def test_ssd_losses_are_torchvisions_training_losses(cfg):
     import random
 
-    from perception.train_detector import TrainConfig, augment_batch, ssd_losses
+    from perception.training.train_detector import TrainConfig, augment_batch, ssd_losses
 
     torch.manual_seed(0)
     model = build_model(cfg).train()
@@ -377,8 +377,8 @@ def test_ssd_losses_are_torchvisions_training_losses(cfg):
 def test_diou_term_is_the_positives_distance_iou_loss():
     from torchvision.models.detection.image_list import ImageList
 
-    from perception.anchors import box_iou
-    from perception.train_detector import match_anchors, ssd_losses
+    from perception.detectors.anchors import box_iou
+    from perception.training.train_detector import match_anchors, ssd_losses
 
     model, x, targets = _augmented()
     plain = ssd_losses(model, x, targets, 4)
@@ -413,7 +413,7 @@ def test_diou_term_is_the_positives_distance_iou_loss():
 
 
 def test_focal_loss_is_every_anchors_cross_entropy_down_weighted():
-    from perception.train_detector import background_prior, ssd_losses
+    from perception.training.train_detector import background_prior, ssd_losses
 
     model, x, targets = _augmented()
     mined = ssd_losses(model, x, targets, 4)
@@ -456,8 +456,8 @@ def test_ignored_regions_are_neither_objects_nor_background():
 
     from torchvision.ops import box_iou
 
-    from perception.ssd_vgg import model_anchors
-    from perception.train_detector import (
+    from perception.detectors.ssd_vgg import model_anchors
+    from perception.training.train_detector import (
         TrainConfig,
         augment_batch,
         crowd_target,
@@ -521,7 +521,7 @@ def test_zoom_batch_crops_scales_and_cuts_boxes():
 
     import cv2
 
-    from perception.train_detector import TrainConfig, crowd_target, zoom_batch
+    from perception.training.train_detector import TrainConfig, crowd_target, zoom_batch
 
     images, _, _ = _batch(n=3)
     boxes = [np.array([[10.0, 10, 30, 50], [200, 100, 240, 180], [400, 220, 419, 239]],
@@ -573,7 +573,7 @@ def test_zoom_batch_crops_scales_and_cuts_boxes():
 def test_near_weight_draws_images_with_a_near_target_more_often(tmp_path):
     import random
 
-    from perception.train_detector import TrainConfig, near_images, near_order
+    from perception.training.train_detector import TrainConfig, near_images, near_order
 
     data = CocoDetectionDataset(synthetic_dataset(tmp_path / "d", n=40), "train")
     near = near_images(data, 30.0)
@@ -604,7 +604,7 @@ def test_near_weight_draws_images_with_a_near_target_more_often(tmp_path):
 def test_train_images_cache_and_resize(tmp_path):
     from PIL import Image
 
-    from perception.train_detector import TrainImages
+    from perception.training.train_detector import TrainImages
 
     data = synthetic_dataset(tmp_path / "data")
     ds = CocoDetectionDataset(data, "train")
@@ -664,7 +664,7 @@ def test_corrupt_and_mismatched_checkpoints_are_one_clear_error(tmp_path):
 @pytest.mark.parametrize("cfg", [TINY, replace(TINY, anchor_wh_px=PIXEL_ANCHORS), FINE],
                          ids=["torchvision", "pixel", "fine"])
 def test_onnx_export_matches_pytorch(tmp_path, cfg):
-    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+    from perception.detectors.onnx_detector import ONNXDetector, export_ssd_vgg
 
     torch.manual_seed(0)
     model = build_model(cfg)
@@ -687,8 +687,8 @@ def test_onnx_export_matches_pytorch(tmp_path, cfg):
 def test_from_file_builds_each_detector_from_its_one_file(tmp_path):
     """What a command line or a config names (``--detector``, ``--detector-file``)
     builds every registered detector; the wrong file is one clear error."""
-    from perception.detection import DetectorChoice, from_file
-    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+    from perception.detectors.onnx_detector import ONNXDetector, export_ssd_vgg
+    from perception.detectors.registry import DetectorChoice, from_file
 
     ckpt = save_checkpoint(tmp_path / "m.pt", build_model(TINY), TINY, {}, half=False)
     adapter = export_ssd_vgg(ckpt, tmp_path / "m.onnx").with_suffix(".yaml")
@@ -742,7 +742,7 @@ def test_calibration_maths():
 
 
 def test_cross_fitted_calibration_is_held_out():
-    from perception.train_detector import cross_fitted
+    from perception.training.train_detector import cross_fitted
 
     rng = np.random.default_rng(1)
     s = rng.uniform(0, 1, 3000)
@@ -763,7 +763,11 @@ def test_match_detections_greedy_by_score():
 
 
 def test_per_world_map_and_confident_false_positives(tmp_path):
-    from perception.evaluate_detector import coco_map, coco_map_by_world, confident_false_positives
+    from perception.training.detector_metrics import (
+        coco_map,
+        coco_map_by_world,
+        confident_false_positives,
+    )
 
     images = [{"id": i, "file_name": f"{i}.png", "width": 420, "height": 240,
                "world_seed": 0 if i <= 2 else 7} for i in (1, 2, 3, 4)]
@@ -822,7 +826,7 @@ def test_hog_person_detector_is_real_opencv():
 
 
 def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
-    from perception.train_detector import TrainImages, available_memory_mb
+    from perception.training.train_detector import TrainImages, available_memory_mb
 
     ds = CocoDetectionDataset(synthetic_dataset(tmp_path / "data"), "train")
     frame_mb = 240 * 420 * 3 / 2**20
@@ -840,7 +844,7 @@ def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
 
 
 def test_truth_confidences_and_pr_curves(tmp_path):
-    from perception.evaluate_detector import coco_map, truth_confidences
+    from perception.training.detector_metrics import coco_map, truth_confidences
 
     data = synthetic_dataset(tmp_path / "data")
     val = CocoDetectionDataset(data, "val")

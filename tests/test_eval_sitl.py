@@ -6,7 +6,7 @@ import json
 import pytest
 
 from mission.schema import validate_mission
-from perception.episodes import summarize
+from perception.evaluation.episodes import summarize
 from vantage import eval_sitl as ev
 
 SPAWNS = [{"world_seed": 200, "target": 0, "angle_rad": 0.1, "radius_m": 20.0, "initial": 0.5},
@@ -214,7 +214,7 @@ def test_report_has_the_table_the_counts_and_the_teleport_difference():
 def test_bad_flags_are_one_clear_error():
     from types import SimpleNamespace
 
-    from vantage.configfile import ConfigError
+    from vantage_shared.configfile import ConfigError
 
     args = SimpleNamespace(episodes=2, seed=0, models="models", workers=0, backend="local",
                            speed_factor=4.0, spawns_per_job=5, camera_fps=10.0,

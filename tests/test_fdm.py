@@ -5,9 +5,9 @@ import math
 import pytest
 
 from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.control import esc_to_thrust
-from flightsim.fdm import F450, FT_TO_M, GEAR_HEIGHT_M, LBF_TO_N
-from flightsim.frames import GRAVITY_M_S2
+from flightsim.vehicle.control import esc_to_thrust
+from flightsim.vehicle.fdm import F450, FT_TO_M, GEAR_HEIGHT_M, LBF_TO_N
+from vantage_shared.frames import GRAVITY_M_S2
 
 
 def test_unit_constants_round_trip():

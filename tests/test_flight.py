@@ -5,8 +5,8 @@ import math
 import pytest
 
 from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.config import WindConfig
-from flightsim.frames import wrap_pi
+from flightsim.vehicle.config import WindConfig
+from vantage_shared.frames import wrap_pi
 
 
 def hovering(n=0.0, e=0.0, d=-10.0, **cfg) -> Simulation:

@@ -6,10 +6,10 @@ import math
 from worldkit import tiny_world_config
 
 from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.collision import CollisionChecker
-from flightsim.stream import FrameReader
-from flightsim.video import CameraStreamer
-from flightsim.world import World
+from flightsim.camera.streamer import CameraStreamer
+from flightsim.world.collision import CollisionChecker
+from flightsim.world.scene import World
+from vantage_shared.camera_stream import FrameReader
 
 
 class Commander:

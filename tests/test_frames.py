@@ -3,7 +3,7 @@ import random
 
 import pytest
 
-from flightsim import frames as F
+from vantage_shared import frames as F
 
 
 def close(a, b, tol=1e-9):

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.frames import (
+from vantage_shared.frames import (
     euler_to_quat,
     look_at_ned_optical,
     ned_to_enu,
@@ -66,7 +66,7 @@ def test_view_matrix_maps_camera_axes():
 
 
 def test_object_flu_to_ned_matrix_matches_quaternion_conversion():
-    from flightsim.frames import (
+    from vantage_shared.frames import (
         frd_to_flu,
         ned_points_to_enu,
         object_flu_to_ned_matrix,

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from worldkit import tiny_world_config
 
-from flightsim.world import World
-from perception.detection import Detection, Detector
-from perception.manifold import (
+from flightsim.world.scene import World
+from perception.detectors.registry import Detection, Detector
+from perception.training.manifold import (
     ManifoldConfig,
     build,
     load_target,
@@ -126,7 +126,8 @@ def _fake_manifold(folder, seeds, cfg):
 @pytest.mark.slow
 @pytest.mark.parametrize("model", ["proposed", "classification"])
 def test_nav_training_round_trip(tmp_path, model):
-    from perception.train_nav import NavTrainConfig, load_policy, train_nav
+    from perception.navigation.policy_files import load_policy
+    from perception.training.train_nav import NavTrainConfig, train_nav
 
     cfg = ManifoldConfig(seeds=(0, 1), n_angles=6, n_radii=2, min_radius_m=6.0,
                          max_radius_m=12.0, altitude_m=2.0)
@@ -164,7 +165,7 @@ def test_nav_training_round_trip(tmp_path, model):
     if model == "classification":
         import torch
 
-        from perception.detection import DetectorError
+        from perception.detectors.registry import DetectorError
 
         assert policy.moves.to_dict() == meta["moves"]
         # a checkpoint from before the fitted move set: one clear error, not a TypeError
@@ -179,7 +180,7 @@ def test_nav_training_round_trip(tmp_path, model):
 def test_proposal_loss_is_mse_or_an_expectile_on_the_approach():
     import torch
 
-    from perception.train_nav import proposal_loss
+    from perception.training.train_nav import proposal_loss
 
     y = torch.tensor([[0.5, 0.3]])
     short, past = torch.tensor([[0.5, 0.4]]), torch.tensor([[0.5, 0.2]])  # 0.1 either side
@@ -194,7 +195,7 @@ def test_proposal_loss_is_mse_or_an_expectile_on_the_approach():
 
 
 def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
-    from perception.eval_teleport import TeleportEvalConfig, evaluate
+    from perception.evaluation.eval_teleport import TeleportEvalConfig, evaluate
 
     # a person fills about half its box: the oracle is unsure, the pipeline triggers
     world, oracle = oracle_world(monkeypatch, gain=1.0)
@@ -213,7 +214,7 @@ def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
 
 
 def test_teleport_spawns_only_at_targets_the_detector_detects(tmp_path, monkeypatch):
-    from perception.eval_teleport import TeleportEvalConfig, evaluate
+    from perception.evaluation.eval_teleport import TeleportEvalConfig, evaluate
 
     world, oracle = oracle_world(monkeypatch, gain=1.0)
     oracle.classes = ("car",)  # the tiny world's one target is a person
@@ -226,8 +227,8 @@ def test_teleport_spawns_only_at_targets_the_detector_detects(tmp_path, monkeypa
 
 
 def test_teleport_oracle_keeps_the_best_move_of_its_grid(tmp_path, monkeypatch):
-    from flightsim.world import World
-    from perception.eval_teleport import TeleportEvalConfig, evaluate, phase3
+    from flightsim.world.scene import World
+    from perception.evaluation.eval_teleport import TeleportEvalConfig, evaluate, phase3
 
     world, oracle = oracle_world(monkeypatch, gain=1.0)
     cfg = TeleportEvalConfig(seeds=(0,), episodes=3, altitude_m=2.0, min_radius_m=5.0,
@@ -254,8 +255,8 @@ def test_parallel_build_matches_the_serial_one(tmp_path):
     import torch
     import yaml
 
-    from perception.detection import create
-    from perception.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
+    from perception.detectors.registry import create
+    from perception.detectors.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
 
     tiny = SSDVGGConfig(widths=(8, 8, 8, 8, 8), extra_width=8)
     torch.manual_seed(0)
@@ -288,7 +289,7 @@ def test_parallel_build_matches_the_serial_one(tmp_path):
 
 @pytest.mark.slow
 def test_nav_training_resumes_after_an_interruption(tmp_path, monkeypatch):
-    import perception.train_nav as tn
+    import perception.training.train_nav as tn
 
     cfg = ManifoldConfig(seeds=(0, 1), n_angles=6, n_radii=2, min_radius_m=6.0,
                          max_radius_m=12.0, altitude_m=2.0)
@@ -327,5 +328,7 @@ def test_nav_training_resumes_after_an_interruption(tmp_path, monkeypatch):
     assert len(renders) == first_renders  # views came from the cache
     assert not state.exists() and meta["internal_hw"] == (48, 84)
     assert meta["crop_hw"] == (120, 210)
-    r, t = tn.load_policy(tmp_path / "p.pt").propose(np.zeros((240, 420, 3), np.uint8))
+    from perception.navigation.policy_files import load_policy
+
+    r, t = load_policy(tmp_path / "p.pt").propose(np.zeros((240, 420, 3), np.uint8))
     assert abs(r) <= math.pi and abs(t) <= 6.0

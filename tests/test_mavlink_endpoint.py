@@ -7,8 +7,8 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightsim.mavlink_units import int32_to_param_float, param_float_to_int32
-from flightsim.px4_modes import FlightMode
+from vantage_shared.mavlink_units import int32_to_param_float, param_float_to_int32
+from vantage_shared.px4_modes import FlightMode
 
 HOLD = FlightMode.HOLD.custom_mode
 OFFBOARD = FlightMode.OFFBOARD.custom_mode
@@ -297,7 +297,7 @@ def test_fuzz_datagrams_never_stop_the_endpoint(harness):
         enc.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(enc),
     ]
     addr = ("127.0.0.1", 9)
-    from flightsim.mavlink_endpoint import COMMANDS
+    from flightsim.mavlink.endpoint import COMMANDS
 
     commands = sorted(COMMANDS) + [0, 65535]
     odd = [math.nan, math.inf, -math.inf, 0.0, -1.0, 1.0, 21196.0, 1e30, -1e30, 300.0, 148.0]
@@ -571,8 +571,7 @@ def test_data_link_loss_over_mavlink(harness):
 
 def test_stamps_are_the_times_of_the_samples(harness):
     """time_boot_ms of every stamped sample is the sim time of the state it carries."""
-    from flightsim import telemetry
-
+    from flightsim.mavlink import telemetry
     h = harness
     h.command(400, 1)
     h.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from flightsim import mavlink_units as u
+from vantage_shared import mavlink_units as u
 
 
 @pytest.mark.parametrize("deg", [0.0, 40.6301234, -179.9999999, 89.9999999, 22.9563])

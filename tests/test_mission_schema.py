@@ -7,7 +7,7 @@ import pytest
 
 from mission.schema import load_mission, validate_mission
 from vantage.cli import main
-from vantage.configfile import ConfigError
+from vantage_shared.configfile import ConfigError
 
 EXAMPLES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "mission",
                                          "examples", "*.yaml")))

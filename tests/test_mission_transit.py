@@ -7,7 +7,7 @@ import pytest
 
 from mission.runner import MissionContext, MissionResult, _goto
 from mission.schema import validate_mission
-from vantage.configfile import ConfigError
+from vantage_shared.configfile import ConfigError
 
 
 class FakeVehicle:

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from perception.episodes import Episode, improvement_rate, success_rate, summarize
-from perception.navigation import (
+from perception.evaluation.episodes import Episode, improvement_rate, success_rate, summarize
+from perception.navigation.policies import (
     ClassificationPolicy,
     DiscreteMoves,
     MoveClassifier,
@@ -15,7 +15,7 @@ from perception.navigation import (
     StaticPolicy,
     baseline_policy,
 )
-from perception.viewpoints import (
+from perception.navigation.viewpoints import (
     LabelNormalizer,
     ViewpointGrid,
     labels,
@@ -154,10 +154,11 @@ def test_baselines_take_the_proposed_networks_range(tmp_path):
     """The teleport evaluation and the companion build random and approach
     over the range saved in the proposed checkpoint; a damaged one is one
     clear error."""
-    from companion.models import load_policy
-    from perception.detection import DetectorError
-    from perception.eval_teleport import build_policy
-    from perception.train_nav import NAV_FORMAT, save_nav
+    from companion.model_files import load_policy
+    from perception.detectors.registry import DetectorError
+    from perception.evaluation.eval_teleport import build_policy
+    from perception.navigation.policy_files import NAV_FORMAT
+    from perception.training.train_nav import save_nav
 
     save_nav(tmp_path / "nav_proposed.pt", ProposalNet(), {
         "format": NAV_FORMAT, "model": "proposed",
@@ -184,7 +185,8 @@ def test_baselines_take_the_proposed_networks_range(tmp_path):
 
 
 def test_centre_crop_input_is_the_centre_window_resized_and_round_trips(tmp_path):
-    from perception.train_nav import NAV_FORMAT, load_policy, save_nav
+    from perception.navigation.policy_files import NAV_FORMAT, load_policy
+    from perception.training.train_nav import save_nav
 
     net = ProposalNet(internal_hw=(48, 84), crop_hw=(120, 210))
     x = torch.randn(2, 3, 240, 420)
@@ -256,8 +258,9 @@ def test_a_network_says_when_it_learnt_another_detectors_manifold(tmp_path):
     """train nav records the sha256 of the manifold's detector files; the
     companion and the teleport evaluation compare it with the detector they
     run (by content, so a copied checkpoint still matches)."""
-    from perception.train_nav import NAV_FORMAT, load_policy, other_detector, save_nav
-    from vantage.artifacts import file_sha256
+    from perception.navigation.policy_files import NAV_FORMAT, load_policy, other_detector
+    from perception.training.train_nav import save_nav
+    from vantage_shared.artifacts import file_sha256
 
     (tmp_path / "det.pt").write_bytes(b"the detector the manifold was built with")
     (tmp_path / "copy.pt").write_bytes((tmp_path / "det.pt").read_bytes())

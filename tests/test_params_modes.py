@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from flightsim.params import MAV_PARAM_TYPE_INT32, ParamError, ParamTable
-from flightsim.px4_modes import FlightMode, mode_from_custom_mode, mode_from_main_sub
+from flightsim.autopilot.params import MAV_PARAM_TYPE_INT32, ParamError, ParamTable
+from vantage_shared.px4_modes import FlightMode, mode_from_custom_mode, mode_from_main_sub
 
 
 def test_defaults_are_px4s():

@@ -1,4 +1,4 @@
-"""ssd-vgg's second stage (perception.refine, perception.train_refiner)."""
+"""ssd-vgg's second stage (perception.detectors.refine, perception.training.train_refiner)."""
 
 from pathlib import Path
 
@@ -7,8 +7,7 @@ import pytest
 import torch
 from test_detector import TINY, synthetic_dataset
 
-from perception.detection import DetectorError
-from perception.refine import (
+from perception.detectors.refine import (
     BoxRefiner,
     Refine,
     RefinerConfig,
@@ -16,8 +15,9 @@ from perception.refine import (
     refiner_blob,
     regions,
 )
-from perception.ssd_vgg import SSDVGGDetector, build_model, load_detector, save_checkpoint
-from perception.train_refiner import augment, colour_jitter, label_examples, refiner_losses
+from perception.detectors.registry import DetectorError
+from perception.detectors.ssd_vgg import SSDVGGDetector, build_model, load_detector, save_checkpoint
+from perception.training.train_refiner import augment, colour_jitter, label_examples, refiner_losses
 
 SMALL = RefinerConfig(crop=12, widths=(4, 4, 4), hidden=8, max_boxes=5)
 
@@ -222,8 +222,8 @@ def test_bad_refiners_are_one_clear_error(tmp_path):
 
 
 def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch):
-    from perception.train_detector import TrainConfig, train
-    from perception.train_refiner import RefinerTrainConfig, train_refiner
+    from perception.training.train_detector import TrainConfig, train
+    from perception.training.train_refiner import RefinerTrainConfig, train_refiner
 
     data = synthetic_dataset(tmp_path / "data")
     det = tmp_path / "det.pt"
@@ -233,8 +233,8 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     out = tmp_path / "refined.pt"
     cfg = RefinerTrainConfig(detector=str(det), data=str(data), out=str(out), image_step=1,
                              epochs=2, batch_size=32, crop=12, widths=(4, 4, 4), hidden=8)
-    import perception.train_detector as td
-    import perception.train_refiner as tr
+    import perception.training.train_detector as td
+    import perception.training.train_refiner as tr
 
     class Killed(Exception):
         pass
@@ -299,7 +299,7 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     assert again["refiner"]["first_stage_calibration"] == first.meta["calibration"]
     assert result["refiner"]["train_config"]["epochs"] == 2 and "overall" in result["metrics"]
     # the bench measures both stages, and the first alone as it was measured
-    from perception.bench import bench_detector
+    from vantage.bench.bench_detector import bench_detector
 
     bench = bench_detector(str(out), data=str(data), frames=3)
     assert bench["second_stage"] and bench["map50"] == again["metrics"]["overall"]["map50"]
@@ -310,7 +310,7 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     assert not out.with_suffix(".refiner-dets.npz").exists()
     assert not out.with_suffix(".refiner-state.pt").exists()
     # recalibrating keeps the refiner
-    from perception.train_detector import recalibrate
+    from perception.training.train_detector import recalibrate
 
     recalibrate(out, data, "temperature", "recal")
     again = SSDVGGDetector(checkpoint=out)
@@ -325,8 +325,8 @@ def _unlike_frames() -> dict[str, np.ndarray]:
     from near and far, and frames of nothing much."""
     from worldkit import tiny_world_config
 
-    from flightsim.camera import CameraPose
-    from flightsim.world import World
+    from flightsim.world.scene import World
+    from vantage_shared.camera_model import CameraPose
 
     car = {"kind": "car", "style": "saloon", "pos_ne_m": [10.0, 0.0], "yaw_deg": 90.0}
     person = {"kind": "person", "pos_ne_m": [12.0, 4.0], "yaw_deg": 0.0}
@@ -356,7 +356,7 @@ def test_shipped_detector_in_onnxruntime_detects_what_it_detects_in_pytorch(tmp_
     traced count, or an index of the traced count of boxes, failed in
     onnxruntime on every real frame with fewer than 200 candidates of a class
     or fewer boxes than the second stage takes."""
-    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+    from perception.detectors.onnx_detector import ONNXDetector, export_ssd_vgg
 
     torch_det = SSDVGGDetector(checkpoint=SHIPPED, backend="torch")
     ort_det = SSDVGGDetector(checkpoint=SHIPPED)
@@ -400,7 +400,7 @@ def test_vantage_export_detector_writes_the_graph_and_its_adapter(tmp_path, caps
 
 
 def test_onnx_export_has_the_second_stage(tmp_path):
-    from perception.onnx_detector import ONNXDetector, export_ssd_vgg
+    from perception.detectors.onnx_detector import ONNXDetector, export_ssd_vgg
 
     torch.manual_seed(0)
     model = build_model(TINY).eval()

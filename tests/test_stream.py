@@ -4,8 +4,8 @@ import socket
 import numpy as np
 import pytest
 
-from flightsim.camera import CameraPose, Intrinsics
-from flightsim.stream import (
+from vantage_shared.camera_model import CameraPose, Intrinsics
+from vantage_shared.camera_stream import (
     CHUNK,
     FrameReader,
     FrameSender,

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.camera import camera_pose_from_vehicle
-from flightsim.teleport import TeleportVehicle
+from flightsim.vehicle.teleport import TeleportVehicle
+from vantage_shared.camera_model import camera_pose_from_vehicle
 
 
 def test_teleport_pose_clock_and_velocity():

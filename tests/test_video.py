@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from worldkit import tiny_world_config
 
-from flightsim.camera import CameraInfo, CameraPose, camera_pose_from_vehicle
-from flightsim.frames import euler_to_quat
-from flightsim.stream import FrameReader
-from flightsim.video import CameraStreamer
-from flightsim.world import World
+from flightsim.camera.streamer import CameraStreamer
+from flightsim.world.scene import World
+from vantage_shared.camera_model import CameraInfo, CameraPose, camera_pose_from_vehicle
+from vantage_shared.camera_stream import FrameReader
+from vantage_shared.frames import euler_to_quat
 
 CAR = {"kind": "car", "style": "suv", "pos_ne_m": [15.0, 0.0]}
 

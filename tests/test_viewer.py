@@ -6,9 +6,9 @@ from http.server import ThreadingHTTPServer
 
 import numpy as np
 
-from flightsim.camera import CameraPose, Intrinsics
-from flightsim.stream import FrameReader, FrameSender, decode_frame, encode_frame
-from flightsim.viewer import _handler, _Latest, overlay, save_frames
+from flightsim.camera.viewer import _handler, _Latest, overlay, save_frames
+from vantage_shared.camera_model import CameraPose, Intrinsics
+from vantage_shared.camera_stream import FrameReader, FrameSender, decode_frame, encode_frame
 
 INTR = Intrinsics.from_hfov(420, 240, math.radians(78))
 POSE = CameraPose.look_at((0.0, 0.0, -5.0), (10.0, 0.0, 0.0))

@@ -6,12 +6,12 @@ import pybullet as pb
 import pytest
 from worldkit import tiny_world_config
 
-from flightsim.camera import CameraPose, Intrinsics, project
-from flightsim.frames import ned_to_enu, quat_to_matrix
-from flightsim.ground import GroundTexture
-from flightsim.world import World, layout
-from flightsim.worldconfig import load_world_config
-from vantage.configfile import ConfigError
+from flightsim.world.ground import GroundTexture
+from flightsim.world.scene import World, layout
+from flightsim.world.world_config import load_world_config
+from vantage_shared.camera_model import CameraPose, Intrinsics, project
+from vantage_shared.configfile import ConfigError
+from vantage_shared.frames import ned_to_enu, quat_to_matrix
 
 CAR = {"kind": "car", "style": "saloon", "pos_ne_m": [10.0, 0.0], "yaw_deg": 90.0,
        "color": [0.8, 0.1, 0.1]}
@@ -202,7 +202,7 @@ def test_shipped_worlds_differ_train_vs_eval():
 def test_egl_renderer_matches_tiny_renderer_where_available():
     import pkgutil
 
-    from flightsim.camera import CameraConfig
+    from vantage_shared.camera_model import CameraConfig
 
     if pkgutil.get_loader("eglRenderer") is None:
         pytest.skip("pybullet built without the EGL plugin")
@@ -254,7 +254,7 @@ def test_sunlit_face_is_brighter_and_the_shadow_falls_away_from_the_sun():
         img = w.render(pose, ground_truth=False).image.astype(float).mean(axis=2)
 
         def ground_at(ne):
-            from flightsim.camera import project
+            from vantage_shared.camera_model import project
 
             (u, v), = project(np.array([[ne[0], ne[1], 0.0]]), pose, w.intrinsics)[0]
             return img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].mean()
@@ -296,8 +296,8 @@ def test_list_valued_base_and_layout_take_one_value_per_seed_and_a_plain_config_
 
 @pytest.mark.parametrize("car_layout", ["rows", "scattered"])
 def test_persons_beside_cars_stand_by_one_and_clear_of_all(car_layout):
-    from flightsim.meshes import CAR_STYLES
-    from flightsim.world import _car_frame_xy
+    from flightsim.world.meshes import CAR_STYLES
+    from flightsim.world.scene import _car_frame_xy
 
     def gaps(cfg, seed):
         """Each person's distance to the nearest car body (nominal size)."""

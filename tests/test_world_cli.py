@@ -49,7 +49,7 @@ def test_bad_world_file_is_one_line_exit_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_bench_camera_reports_all_numbers():
-    from flightsim.bench_camera import bench_camera
+    from vantage.bench.bench_camera import bench_camera
 
     r = bench_camera(seconds=1.0, repeats=1)
     for key in ("render_fps", "render_gt_fps", "rtf_camera", "rtf_camera_worker"):

@@ -1,6 +1,6 @@
 """Tiny pinned worlds for tests (import: ``from worldkit import tiny_world_config``)."""
 
-from flightsim.worldconfig import WorldConfig
+from flightsim.world.world_config import WorldConfig
 
 
 def tiny_world_config(objects, **over) -> WorldConfig:

@@ -18,7 +18,7 @@ import importlib
 import logging
 import sys
 
-from vantage.errors import UserError  # re-exported: vantage.cli.UserError
+from vantage_shared.errors import UserError  # re-exported: vantage.cli.UserError
 
 # name -> (help, "module:setup_function")
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -29,23 +29,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("run the simulated vehicle as a PX4-compatible MAVLink autopilot",
             "flightsim.sitl:setup"),
     "data": ("render a dataset in teleport mode (vantage data detection)",
-             "perception.dataset_detection:setup"),
+             "perception.training.dataset_detection:setup"),
     "manifold": ("build / plot confidence manifolds (vantage manifold build)",
-                 "perception.manifold:setup"),
+                 "perception.training.manifold:setup"),
     "eval": ("evaluate the policies: the paper's Table I (vantage eval --mode teleport|sitl)",
              "vantage.eval_cli:setup"),
     "train": ("train a model: vantage train detector | refiner | nav",
-              "perception.cli:setup_train"),
+              "perception.training.train_cli:setup_train"),
     "export": ("export a model: vantage export detector --out m.onnx (ONNX + adapter)",
-               "perception.onnx_detector:setup"),
+               "perception.detectors.onnx_detector:setup"),
     "companion": ("the onboard daemon: active perception over MAVLink",
-                  "companion.daemon:setup"),
+                  "vantage.daemon:setup"),
     "mission": ("check or fly a mission file (vantage mission check|run FILE)",
-                "mission.cli:setup"),
+                "vantage.mission_cli:setup"),
     "world": ("inspect worlds: contact sheet, layout info, demo stream",
-              "flightsim.world_cli:setup"),
+              "flightsim.world.world_cli:setup"),
     "view": ("watch the camera stream in a browser (MJPEG over HTTP) or save frames",
-             "flightsim.viewer:setup"),
+             "flightsim.camera.viewer:setup"),
 }
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.config import WindConfig
-from vantage.artifacts import write_figure_png, write_text_atomic
+from flightsim.vehicle.config import WindConfig
+from vantage_shared.artifacts import write_figure_png, write_text_atomic
 
 
 @dataclass

@@ -18,10 +18,10 @@ import subprocess
 import time
 from pathlib import Path
 
-from companion.models import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
+from companion.model_files import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
 from perception import POLICIES
-from vantage.errors import UserError
 from vantage.procs import REPO, detector_flags, json_lines, start_companion, start_sim, stop
+from vantage_shared.errors import UserError
 
 
 def run_demo(models: str | Path = "models", mission: str | Path | None = None,

@@ -1,13 +1,13 @@
 """``vantage eval``: the paper's Table I, teleported (``--mode teleport``,
-:mod:`perception.eval_teleport`) or flown (``--mode sitl``, :mod:`vantage.eval_sitl`)."""
+:mod:`perception.evaluation.eval_teleport`) or flown (``--mode sitl``, :mod:`vantage.eval_sitl`)."""
 
 from __future__ import annotations
 
 import argparse
 import os
 
-from perception import eval_teleport
-from vantage.errors import UserError
+from perception.evaluation import eval_teleport
+from vantage_shared.errors import UserError
 
 
 def setup(parser: argparse.ArgumentParser):

@@ -1,7 +1,7 @@
 """``vantage eval --mode sitl``: the paper's Table I flown, over MAVLink, with motor dynamics.
 
 The protocol and the spawns are the teleport evaluation's
-(:mod:`perception.eval_teleport`: evaluation worlds, a random target, a spawn
+(:mod:`perception.evaluation.eval_teleport`: evaluation worlds, a random target, a spawn
 where the detector is unsure), but every episode is flown: ``vantage sim``
 (JSBSim F450, pybullet world and camera) and ``vantage companion`` run as
 processes, and the companion flies a generated mission — for each spawn and
@@ -44,10 +44,10 @@ import numpy as np
 import yaml
 from pydantic import Field, field_validator
 
-from companion.models import DETECTOR_FILE, NAV_FILES
+from companion.model_files import DETECTOR_FILE, NAV_FILES
 from perception import PAPER_POLICIES
-from perception.episodes import Episode, summarize
-from perception.eval_teleport import (
+from perception.evaluation.episodes import Episode, summarize
+from perception.evaluation.eval_teleport import (
     PAPER_TABLE_I,
     TeleportEvalConfig,
     build_policy,
@@ -57,8 +57,8 @@ from perception.eval_teleport import (
     run_episodes,
     spawns,
 )
-from vantage.artifacts import write_text_atomic
 from vantage.procs import detector_flags, json_lines, start_companion, start_sim, stop
+from vantage_shared.artifacts import write_text_atomic
 
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
@@ -89,7 +89,7 @@ class SitlEvalConfig(TeleportEvalConfig):
     @field_validator("wind_ned_m_s")
     @classmethod
     def _wind(cls, v):
-        from flightsim.config import WindConfig
+        from flightsim.vehicle.config import WindConfig
 
         return WindConfig(velocity_ned_m_s=v).velocity_ned_m_s  # finite, within ±30 m/s
 
@@ -110,8 +110,8 @@ def flight_plans(cfg: SitlEvalConfig, spawn_list: list[dict]) -> list[dict]:
     whether the vehicle can get there (a sphere of 0.8 m swept down from the
     transit altitude to the spawn touches no obstacle)."""
     from companion.geometry import look_angles
-    from flightsim.collision import CollisionChecker
-    from flightsim.world import World
+    from flightsim.world.collision import CollisionChecker
+    from flightsim.world.scene import World
 
     plans: list[dict] = [{} for _ in spawn_list]
     for seed in sorted({s["world_seed"] for s in spawn_list}):
@@ -350,7 +350,7 @@ def job_key(job: dict) -> str:
     """A hash of everything that decides a job's outcome (its spec and the models)."""
     import hashlib
 
-    from perception.detection import source_files
+    from perception.detectors.registry import source_files
 
     h = hashlib.sha256(json.dumps(job, sort_keys=True).encode())
     # the models by name (so a job's key is the same wherever the folder is), a
@@ -387,7 +387,7 @@ def _guarded(job: dict, out: str) -> dict:
 
 
 def _run_ray(jobs: list[dict], cfg: SitlEvalConfig, out: Path, progress=None) -> list[dict]:
-    from vantage.cluster import completed, ray_session
+    from vantage_shared.cluster import completed, ray_session
 
     with ray_session(cfg.ray_address, cfg.workers) as ray:
         task = ray.remote(num_cpus=1, max_retries=0)(_guarded)
@@ -471,7 +471,7 @@ def evaluate(cfg: SitlEvalConfig, out: str | Path, progress: bool = True,
              command: str | None = None, detector=None) -> dict:
     from tqdm import tqdm
 
-    from perception.detection import from_file
+    from perception.detectors.registry import from_file
 
     out = Path(out)
     names = list(cfg.policies)
@@ -595,7 +595,7 @@ def plot_tracks(result: dict, path: Path, n_spawns: int = 3) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vantage.artifacts import write_figure_png
+    from vantage_shared.artifacts import write_figure_png
 
     eps = result["episodes"]
     names = list(eps)
@@ -629,7 +629,7 @@ def plot_tracks(result: dict, path: Path, n_spawns: int = 3) -> Path | None:
 
 
 def config_from_args(args) -> SitlEvalConfig:
-    from vantage.configfile import validate_mapping
+    from vantage_shared.configfile import validate_mapping
 
     over: dict = {"episodes": args.episodes, "seed": args.seed, "models": args.models,
                   "workers": args.workers, "backend": args.backend,

@@ -14,7 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from vantage.net import free_udp_port
+from vantage_shared.net import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
 _LIVE: set[subprocess.Popen] = set()  # every child started here and not yet stopped

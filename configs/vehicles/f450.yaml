@@ -1,5 +1,5 @@
 # The default vehicle: JSBSim's F450 with Vantage's PX4-style controller.
-# Every field is optional; see flightsim/config.py for the meaning and limits.
+# Every field is optional; see flightsim/vehicle/config.py for the meaning and limits.
 physics_hz: 500
 attitude_divisor: 2
 position_divisor: 10

@@ -13,11 +13,11 @@ import sys
 import numpy as np
 import yaml
 
+from companion.frame_input import VideoInput
 from companion.link import Link
 from companion.vehicle import Vehicle
-from companion.video import VideoInput
-from perception.detection import Detection, Detector
-from vantage.net import free_udp_port
+from perception.detectors.registry import Detection, Detector
+from vantage_shared.net import free_udp_port
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CAR_NE = (25.0, 0.0)

@@ -14,7 +14,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from vantage.net import free_udp_port
+from vantage_shared.net import free_udp_port
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

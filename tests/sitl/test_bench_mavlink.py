@@ -1,6 +1,6 @@
 import pytest
 
-from flightsim.bench import mavlink_rtf
+from vantage.bench.bench_sim import mavlink_rtf
 
 pytestmark = pytest.mark.sitl
 

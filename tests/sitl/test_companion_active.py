@@ -121,8 +121,8 @@ def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
 
     from companionkit import start_sim, stop_proc
 
-    from companion.daemon import Session, watch
-    from companion.video import VideoInput
+    from companion.frame_input import VideoInput
+    from vantage.daemon import Session, watch
 
     port = VideoInput(port=0, host="127.0.0.1")  # reserve a free port for the stream
     video_port = port.port

@@ -19,9 +19,9 @@ from companionkit import (
     stop_proc,
 )
 
+from companion.frame_input import VideoInput
 from companion.link import Link
 from companion.vehicle import Vehicle
-from companion.video import VideoInput
 from mission.runner import run_mission
 from mission.schema import load_mission
 
@@ -115,9 +115,9 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
 
     from pymavlink import mavutil
 
-    from flightsim.mavlink_units import int32_to_param_float
     from vantage.procs import REPO, start_companion, stop
     from vantage.procs import start_sim as start_sim_proc
+    from vantage_shared.mavlink_units import int32_to_param_float
 
     if not (REPO / "models" / "nav_proposed.pt").exists():
         pytest.skip("needs the shipped models (make models nav-models)")

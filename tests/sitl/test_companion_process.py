@@ -18,7 +18,7 @@ import yaml
 from companionkit import REPO, WORLD, free_udp_port, start_sim, stop_proc
 from pymavlink import mavutil
 
-from perception.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
+from perception.detectors.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
 
 HOLD = (4 << 16) | (3 << 24)
 OFFBOARD = 6 << 16
@@ -122,7 +122,7 @@ def test_demo_without_a_detector_says_which_command_makes_it(tmp_path):
 
 @pytest.mark.sitl
 def test_bench_e2e_measures_latency_rate_and_rss(tmp_path, tiny_models):
-    from companion.bench import bench_e2e
+    from vantage.bench.bench_e2e import bench_e2e
 
     world = tmp_path / "w.yaml"
     world.write_text(yaml.safe_dump(WORLD))

@@ -15,7 +15,7 @@ with warnings.catch_warnings():
     from mavsdk.mission import MissionItem, MissionPlan
     from mavsdk.offboard import PositionNedYaw
 
-from flightsim.frames import LocalFrame
+from vantage_shared.frames import LocalFrame
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 

@@ -218,7 +218,7 @@ def test_search_and_perceive_example_finds_the_car_and_perceives_it(tmp_path):
     v = rig.vehicle
     texts = []
     orig_say = v.say
-    v.say = lambda text, severity=6: (texts.append(text), orig_say(text, severity))
+    v.say = lambda text, *more: (texts.append(text), orig_say(text, *more))
     t0 = time.monotonic()
     try:
         v.wait_connected(30.0)

@@ -5,7 +5,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightsim.frames import LocalFrame
+from vantage_shared.frames import LocalFrame
 
 pytestmark = pytest.mark.sitl
 

@@ -10,7 +10,7 @@ import sys
 import pytest
 import yaml
 
-from flightsim.stream import FrameReader
+from vantage_shared.camera_stream import FrameReader
 
 # a red car well away from home (the vehicle sits at home on the ground)
 TINY = {

@@ -1,0 +1,130 @@
+"""``vantage bench e2e``: the companion's loop against ``vantage sim --world`` at
+real time (speed factor 1), the vehicle holding in OFFBOARD at 8 m.
+
+The loop is the daemon's: detect on the newest frame, localise the best box of
+``label`` and steer towards it (the setpoint streamer's goal and look-at point,
+a new *generation* of the goal), then take the next frame at once. The
+streamer sends at its own 25 Hz and logs which generation each setpoint carried.
+
+* *frame-to-setpoint latency*, per frame detected: wall time from the frame's
+  arrival at the companion to the first setpoint sent carrying the decision
+  made on it;
+* ``detector_hz``: frames detected per wall second, beside ``camera_hz``, the
+  frames the companion received per second (the detector cannot run faster
+  than the camera: the ones it skipped are ``frames_skipped``);
+* the companion process's peak RSS.
+
+The detector runs on ``vantage companion``'s default threads (all cores but
+one): on the 2-core machine that shares its cores with the sim, 2 threads made
+every detection ~10× slower (1.7 Hz, p95 660 ms) than 1 thread (13.4 Hz, p95
+113 ms), measured on 16 Dec. Until 16 Dec this bench waited for each setpoint
+before taking the next frame, which capped its detector rate below the daemon's.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vantage_shared.net import free_udp_port as _free_udp_port
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _latencies(decided: list[tuple[float, int]], sends: list[tuple[int, float]]) -> list[float]:
+    """Seconds from each frame's arrival to the first setpoint sent with its
+    decision's generation (or a later one); frames whose setpoint never went out
+    (the run ended first) are left out."""
+    out = []
+    i = 0
+    for arrived, gen in decided:  # both lists are in time order
+        while i < len(sends) and sends[i][0] < gen:
+            i += 1
+        if i == len(sends):
+            break
+        out.append(sends[i][1] - arrived)
+    return out
+
+
+def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str = "train",
+              label: str = "car", threads: int | None = None) -> dict:
+    from companion.geometry import SIZE_PRIOR_HEIGHT_M, localise
+    from companion.model_files import DETECTOR_FILE, MAKE_DETECTOR
+    from perception.detectors.registry import create
+    from vantage.daemon import Session
+
+    ckpt = Path(checkpoint) if checkpoint else REPO / "models" / DETECTOR_FILE
+    if not ckpt.exists():
+        raise ValueError(f"{ckpt} is missing; make it with: {MAKE_DETECTOR} "
+                         f"(or pass --checkpoint)")
+    from vantage.daemon import default_threads
+
+    threads = threads or default_threads()  # as vantage companion runs it
+    detector = create("ssd-vgg", checkpoint=str(ckpt), threads=threads)
+    api, video = _free_udp_port(), _free_udp_port()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--speed-factor", "1",
+         "--api-port", "0", "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
+         "--video-port", str(video)], cwd=REPO, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, start_new_session=True)
+    session = None
+    try:
+        session = Session(f"udpin:127.0.0.1:{api}", video)
+        veh = session.vehicle
+        veh.wait_connected(120.0)
+        veh.takeoff(8.0)
+        veh.start_offboard()
+        hold = veh.streamer.goal_ned_m  # where start_offboard holds
+        height = SIZE_PRIOR_HEIGHT_M.get(label, 1.5)
+        # a send log that holds the whole run (the streamer keeps only the recent ones)
+        veh.streamer.keep_sends((seconds + 5) * veh.streamer.rate_hz * 2)
+        frames_at_start = session.video.frames
+        decided = []  # (frame arrival wall, generation of the decision on it)
+        detect_s = []
+        after = -1
+        t_end = time.monotonic() + seconds
+        t0 = time.monotonic()
+        while time.monotonic() < t_end:
+            pf = session.video.wait_frame(after, 5.0)
+            after = pf.time_us
+            d0 = time.perf_counter()
+            dets = detector.detect(pf.frame.image)
+            detect_s.append(time.perf_counter() - d0)
+            boxes = [d for d in dets if d.label == label]
+            fix = None
+            if boxes:
+                best = max(boxes, key=lambda d: d.score)
+                fix = localise(best.box_xyxy, pf.frame.pose, pf.frame.intrinsics, height)
+            veh.streamer.set(hold, look_at_ned_m=None if fix is None else fix.pos_ned_m)
+            decided.append((pf.received_wall, veh.streamer.generation))
+        wall = time.monotonic() - t0
+        received = session.video.frames - frames_at_start
+        time.sleep(3.0 / veh.streamer.rate_hz)  # the last decision's setpoint goes out
+        latencies = _latencies(decided, list(veh.streamer.sends))
+    finally:
+        if session is not None:
+            session.close()
+        if sim.poll() is None:
+            os.killpg(sim.pid, signal.SIGTERM)
+            try:
+                sim.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(sim.pid, signal.SIGKILL)
+                sim.wait(5)
+    lat = np.array(latencies) * 1000.0
+    n = len(detect_s)
+    return {"bench": "e2e", "world": world, "checkpoint": str(ckpt), "threads": threads,
+            "frames": n, "frames_skipped": max(0, received - n),
+            "wall_s": round(wall, 1), "detector_hz": round(n / wall, 2),
+            "camera_hz": round(received / wall, 2),
+            "detect_ms_p50": round(float(np.median(detect_s)) * 1000, 1),
+            "frame_to_setpoint_ms_p50": round(float(np.percentile(lat, 50)), 1),
+            "frame_to_setpoint_ms_p95": round(float(np.percentile(lat, 95)), 1),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
