@@ -1,15 +1,16 @@
-"""The simulated vehicle: JSBSim F450 dynamics, a PX4-style flight controller,
-the pybullet world (``world``, ``worldconfig``, ``meshes``, ``ground``), the
-camera (``camera``), its stream (``stream``, ``video``, ``viewer``), collisions
-(``collision``), the teleport vehicle (``teleport``), and (to come) the MAVLink
-autopilot endpoint. Import those modules directly; this package imports only
-the vehicle, so ``import flightsim`` stays free of pybullet.
+"""The simulated vehicle, by subsystem, as PX4 splits its modules:
 
-``flightsim`` never imports ``perception`` or ``companion``.
+- ``vehicle``: JSBSim F450 dynamics (``fdm``), the PX4-style control cascade
+  (``control``), the vehicle API (``sim``), its config and the teleport vehicle;
+- ``autopilot``: commander (arming, modes, failsafes), navigator and mission
+  execution, offboard setpoints, parameters;
+- ``mavlink``: the PX4-compatible MAVLink endpoint, its transport, the mission
+  protocol and telemetry;
+- ``world``: the pybullet scene, its config and meshes, ground, collisions;
+- ``camera``: the camera streamer and the stream viewer;
+- ``sitl`` / ``sitl_world``: the ``vantage sim`` process that puts them together.
+
+Inside, mavlink imports autopilot imports vehicle, never the reverse; world and
+camera never import the autopilot. ``flightsim`` never imports ``perception``,
+``companion`` or ``mission`` (.importlinter).
 """
-
-from flightsim.vehicle.config import VehicleConfig
-from flightsim.vehicle.control import Setpoint
-from flightsim.vehicle.sim import Simulation, VehicleState
-
-__all__ = ["Setpoint", "Simulation", "VehicleConfig", "VehicleState"]

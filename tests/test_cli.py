@@ -3,7 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from vantage.demo import run_fly
+from vantage.fly import run_fly
 
 VANTAGE = [sys.executable, "-m", "vantage.cli"]
 

@@ -1,6 +1,6 @@
 import pytest
 
-from flightsim import VehicleConfig
+from flightsim.vehicle import VehicleConfig
 from vantage_shared.configfile import ConfigError
 
 

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from flightsim import Setpoint, Simulation, VehicleConfig
+from flightsim.vehicle import Setpoint, Simulation, VehicleConfig
 from flightsim.vehicle.control import (
     MOTOR_MAX_THRUST_N,
     Mixer,

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from flightsim import Setpoint, Simulation, VehicleConfig
+from flightsim.vehicle import Setpoint, Simulation, VehicleConfig
 from flightsim.vehicle.control import esc_to_thrust
 from flightsim.vehicle.fdm import F450, FT_TO_M, GEAR_HEIGHT_M, LBF_TO_N
 from vantage_shared.frames import GRAVITY_M_S2

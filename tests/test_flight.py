@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from flightsim import Setpoint, Simulation, VehicleConfig
+from flightsim.vehicle import Setpoint, Simulation, VehicleConfig
 from flightsim.vehicle.config import WindConfig
 from vantage_shared.frames import wrap_pi
 

@@ -5,8 +5,8 @@ import math
 
 from worldkit import tiny_world_config
 
-from flightsim import Setpoint, Simulation, VehicleConfig
 from flightsim.camera.streamer import CameraStreamer
+from flightsim.vehicle import Setpoint, Simulation, VehicleConfig
 from flightsim.world.collision import CollisionChecker
 from flightsim.world.scene import World
 from vantage_shared.camera_stream import FrameReader

@@ -14,7 +14,7 @@ CAR = {"kind": "car", "style": "suv", "pos_ne_m": [15.0, 0.0]}
 
 
 class FakeSim:
-    """The two things an observer reads from flightsim.Simulation."""
+    """The two things an observer reads from flightsim.vehicle.Simulation."""
 
     def __init__(self):
         self.time_us = 0

@@ -24,8 +24,8 @@ from vantage_shared.errors import UserError  # re-exported: vantage.cli.UserErro
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("measure performance (vantage bench sim --json)", "vantage.bench:setup"),
     "demo": ("fly the main user journey end to end and report it",
-             "vantage.demo_active:setup"),
-    "fly": ("fly a scripted take-off / square / landing in-process", "vantage.demo:setup_fly"),
+             "vantage.demo:setup"),
+    "fly": ("fly a scripted take-off / square / landing in-process", "vantage.fly:setup_fly"),
     "sim": ("run the simulated vehicle as a PX4-compatible MAVLink autopilot",
             "flightsim.sitl:setup"),
     "data": ("render a dataset in teleport mode (vantage data detection)",

@@ -1,221 +1,145 @@
-"""``vantage fly``: the F450 in-process, no MAVLink.
+"""``vantage demo``: the main journey, end to end, as three processes would run.
 
-The vehicle takes off from the ground, flies a square of position setpoints,
-comes back, descends and lands, disarms on touchdown; it prints a telemetry
-summary and saves a plot of the track and a CSV of the telemetry.
-(``vantage demo``, the active-perception journey, is :mod:`vantage.demo_active`.)
+1. ``vantage sim --world eval`` (the vehicle, its world and camera) on free ports;
+2. ``vantage companion --mission mission/examples/demo.yaml`` (the onboard
+   computer, with the shipped detector and navigation network);
+3. this process waits, then prints the companion's result (initial → final
+   confidence, path, time) and the paths of the plot, the video and the views.
+
+Without ``models/ssd_vgg.pt`` nothing can be perceived: the demo says which
+command makes it and exits 2. Without ``models/nav_proposed.pt`` it flies the
+random-proposal baseline instead and says so (and which command makes the network).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import math
+import subprocess
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from flightsim import Setpoint, Simulation, VehicleConfig
-from flightsim.vehicle.config import WindConfig
-from vantage_shared.artifacts import write_figure_png, write_text_atomic
+from companion.model_files import DETECTOR_FILE, MAKE_DETECTOR, MAKE_NAV, NAV_FILES
+from perception import POLICIES
+from vantage.procs import REPO, detector_flags, json_lines, start_companion, start_sim, stop
+from vantage_shared.errors import UserError
 
 
-@dataclass
-class FlightLog:
-    """Telemetry sampled at ``rate_hz`` of sim time."""
+def run_demo(models: str | Path = "models", mission: str | Path | None = None,
+             world: str = "eval", world_seed: int = 0, speed_factor: float = 2.0,
+             out: str | Path = "out/demo", policy: str | None = None,
+             timeout_s: float = 900.0, detector: str = "ssd-vgg",
+             detector_file: str | Path | None = None) -> dict:
+    """``detector`` / ``detector_file``: the companion's (``vantage companion
+    --detector``); the shipped ``MODELS/ssd_vgg.pt`` by default."""
+    models, out = Path(models), Path(out)
+    mission = Path(mission) if mission else REPO / "mission" / "examples" / "demo.yaml"
+    chosen = detector_flags(detector, detector_file)
+    if not chosen and not (models / DETECTOR_FILE).exists():
+        raise UserError(f"{models / DETECTOR_FILE} is missing, and the demo needs a trained "
+                        f"detector; make it with: {MAKE_DETECTOR}")
+    notes = []
+    if policy is None:
+        policy = "proposed"
+        if not (models / NAV_FILES["proposed"]).exists():
+            policy = "random"
+            notes.append(f"{models / NAV_FILES['proposed']} is missing: flying the random-"
+                         f"proposal baseline instead (make the network with: "
+                         f"{MAKE_NAV.format(model='proposed')})")
+    out.mkdir(parents=True, exist_ok=True)
+    from mission.schema import load_mission, validate_mission
 
-    rate_hz: float
-    rows: list[dict] = field(default_factory=list)
-    events: list[tuple[float, str]] = field(default_factory=list)
+    m = load_mission(mission)
+    if any(s.policy != policy for k, s in m.steps if k == "perceive"):
+        import yaml
 
-    def record(self, sim: Simulation, phase: str) -> None:
-        s = sim.state()
-        self.rows.append({
-            "t_s": s.time_us / 1e6,
-            "phase": phase,
-            "n_m": s.pos_ned_m[0], "e_m": s.pos_ned_m[1], "d_m": s.pos_ned_m[2],
-            "vn_m_s": s.vel_ned_m_s[0], "ve_m_s": s.vel_ned_m_s[1], "vd_m_s": s.vel_ned_m_s[2],
-            "roll_deg": math.degrees(s.euler_rad[0]), "pitch_deg": math.degrees(s.euler_rad[1]),
-            "yaw_deg": math.degrees(s.euler_rad[2]),
-            "thrust_n": sum(s.motors.thrust_n), "power_w": sum(s.motors.power_w),
-            "energy_j": s.energy_j, "armed": s.armed, "landed": s.landed,
-        })
-
-    def csv_text(self) -> str:
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=list(self.rows[0]))
-        writer.writeheader()
-        writer.writerows(self.rows)
-        return buf.getvalue()
-
-
-class FlightError(RuntimeError):
-    """The scripted flight did not do what it should (timeout, not landed)."""
-
-
-def _fly_until(sim: Simulation, log: FlightLog, phase: str, done, timeout_s: float) -> float:
-    """Step until ``done(state)`` holds, logging; timeout in *sim* seconds."""
-    t0 = sim.time_s
-    every = max(1, round(sim.config.physics_hz / log.rate_hz))
-    while True:
-        sim.step(every)
-        log.record(sim, phase)
-        if done(sim.state()):
-            return sim.time_s - t0
-        if sim.time_s - t0 > timeout_s:
-            raise FlightError(f"{phase}: not done after {timeout_s:.0f} s of sim time")
-
-
-def fly_square(config: VehicleConfig | None = None, altitude_m: float = 10.0,
-               side_m: float = 20.0, hold_s: float = 2.0, log_rate_hz: float = 10.0) -> FlightLog:
-    """Take off to ``altitude_m``, fly a ``side_m`` square, return, land, disarm."""
-    if not (1.0 <= altitude_m <= 100.0):
-        raise ValueError(f"altitude_m must be in [1, 100], got {altitude_m}")
-    if not (1.0 <= side_m <= 500.0):
-        raise ValueError(f"side_m must be in [1, 500], got {side_m}")
-    sim = Simulation(config or VehicleConfig())
-    log = FlightLog(log_rate_hz)
-    log.record(sim, "ground")
-    sim.arm()
-    log.events.append((sim.time_s, "armed"))
-    d = -altitude_m
-
-    def near(n, e, dd, tol=0.3):
-        return lambda s: math.dist(s.pos_ned_m, (n, e, dd)) < tol and \
-            math.hypot(*s.vel_ned_m_s) < 0.3
-
-    sim.set_setpoint(Setpoint.position(0.0, 0.0, d, yaw_rad=0.0))
-    _fly_until(sim, log, "takeoff", near(0.0, 0.0, d), 30.0)
-    log.events.append((sim.time_s, f"at {altitude_m:.0f} m"))
-    for n, e in ((side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)):
-        yaw = math.atan2(e - log.rows[-1]["e_m"], n - log.rows[-1]["n_m"])
-        sim.set_setpoint(Setpoint.position(n, e, d, yaw_rad=yaw))
-        _fly_until(sim, log, "square", near(n, e, d), 30.0)
-        log.events.append((sim.time_s, f"corner ({n:.0f}, {e:.0f})"))
-        t_hold = sim.time_s + hold_s
-        _fly_until(sim, log, "square", lambda s, t=t_hold: s.time_us / 1e6 >= t, hold_s + 1)
-    # descend: fast to 2 m, then PX4's MPC_LAND_SPEED (0.7 m/s) to touchdown
-    sim.set_setpoint(Setpoint.position(0.0, 0.0, -2.0))
-    _fly_until(sim, log, "descend", near(0.0, 0.0, -2.0, 0.5), 30.0)
-    sim.set_setpoint(Setpoint.velocity(0.0, 0.0, 0.7))
-    _fly_until(sim, log, "land", lambda s: s.landed, 30.0)
-    log.events.append((sim.time_s, "touchdown"))
-    # PX4 disarms after COM_DISARM_LAND (2 s) on the ground
-    t_disarm = sim.time_s + 2.0
-    _fly_until(sim, log, "landed", lambda s: s.time_us / 1e6 >= t_disarm, 3.0)
-    sim.disarm()
-    log.events.append((sim.time_s, "disarmed"))
-    _fly_until(sim, log, "disarmed", lambda s: True, 1.0)
-    return log
-
-
-def summarize(log: FlightLog) -> dict:
-    rows = log.rows
-    dist = sum(math.dist((a["n_m"], a["e_m"], a["d_m"]), (b["n_m"], b["e_m"], b["d_m"]))
-               for a, b in zip(rows, rows[1:], strict=False))
-    airborne = [r for r in rows if r["phase"] in ("square",)]
-    return {
-        "flight_time_s": round(rows[-1]["t_s"], 2),
-        "distance_m": round(dist, 1),
-        "max_speed_m_s": round(max(math.hypot(r["vn_m_s"], r["ve_m_s"], r["vd_m_s"])
-                                   for r in rows), 2),
-        "max_altitude_m": round(-min(r["d_m"] for r in rows), 2),
-        "max_tilt_deg": round(max(math.hypot(r["roll_deg"], r["pitch_deg"]) for r in rows), 1),
-        "mean_power_w": round(sum(r["power_w"] for r in airborne) / max(len(airborne), 1), 1),
-        "energy_j": round(rows[-1]["energy_j"], 1),
-        "final_pos_ned_m": [round(rows[-1][k], 3) for k in ("n_m", "e_m", "d_m")],
-        "landed": bool(rows[-1]["landed"]),
-        "armed": bool(rows[-1]["armed"]),
-    }
-
-
-def plot(log: FlightLog, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = log.rows
-    t = [r["t_s"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-    ax = axes[0]
-    ax.plot([r["e_m"] for r in rows], [r["n_m"] for r in rows], lw=1.5)
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title("track, top view")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax = axes[1]
-    ax.plot(t, [-r["d_m"] for r in rows], label="altitude (m)")
-    ax.plot(t, [math.hypot(r["vn_m_s"], r["ve_m_s"]) for r in rows], label="ground speed (m/s)")
-    for ts, text in log.events:
-        ax.axvline(ts, color="grey", lw=0.5)
-        ax.text(ts, ax.get_ylim()[1] if ax.get_ylim()[1] > 1 else 10, text, rotation=90,
-                fontsize=7, va="top", ha="right", color="grey")
-    ax.set_xlabel("sim time (s)")
-    ax.set_title("altitude and speed")
-    ax.legend(loc="center right", fontsize=8)
-    ax.grid(alpha=0.3)
-    ax = axes[2]
-    ax.plot(t, [r["power_w"] for r in rows], color="tab:red", label="electrical power (W)")
-    ax.set_xlabel("sim time (s)")
-    ax.set_ylabel("W")
-    ax2 = ax.twinx()
-    ax2.plot(t, [r["energy_j"] / 1000 for r in rows], color="tab:purple", label="energy (kJ)")
-    ax2.set_ylabel("kJ")
-    ax.set_title("motor power and energy")
-    ax.grid(alpha=0.3)
-    fig.suptitle("Vantage F450 SITL: take-off, square, landing (JSBSim + PX4-style cascade)")
-    fig.tight_layout()
-    return write_figure_png(path, fig, dpi=110)
-
-
-def run_fly(altitude_m: float = 10.0, side_m: float = 20.0, wind_ned_m_s=(0.0, 0.0, 0.0),
-            turbulence: str = "none", out_dir: str | Path = "out/demo", seed: int = 0) -> dict:
-    """Fly the scripted journey, write ``track.png`` and ``telemetry.csv``; return summary."""
-    config = VehicleConfig(seed=seed, wind=WindConfig(velocity_ned_m_s=tuple(wind_ned_m_s),
-                                                      turbulence=turbulence))
-    t0 = time.perf_counter()
-    log = fly_square(config, altitude_m=altitude_m, side_m=side_m)
-    wall = time.perf_counter() - t0
-    out = Path(out_dir)
-    summary = summarize(log)
-    summary["wall_s"] = round(wall, 2)
-    summary["plot"] = str(plot(log, out / "track.png"))
-    summary["telemetry"] = str(write_text_atomic(out / "telemetry.csv", log.csv_text()))
+        data = yaml.safe_load(Path(mission).read_text())
+        for step in data["steps"]:
+            if "perceive" in step:
+                step["perceive"]["policy"] = policy
+        validate_mission(data, str(mission))
+        mission = out / f"{m.name}.{policy}.yaml"
+        mission.write_text(yaml.safe_dump(data, sort_keys=False))
+    for n in notes:
+        print(f"vantage demo: {n}", flush=True)
+    sim, api, video = start_sim(world, world_seed, out / "sim.log", speed_factor)
+    comp = None
+    t0 = time.monotonic()
+    try:
+        print(f"vantage demo: vantage sim (world {world}, seed {world_seed}, speed factor "
+              f"{speed_factor}) pid {sim.pid}; companion flies {mission} with policy {policy}",
+              flush=True)
+        comp = start_companion(api, video, models, mission, out / "run", chosen)
+        try:
+            text, _ = comp.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            stop(comp)
+            text = comp.stdout.read() if comp.stdout else ""
+            raise UserError(f"the companion did not finish within {timeout_s:.0f} s; see "
+                            f"{out / 'companion.log'}") from None
+        finally:
+            (out / "companion.log").write_text(text if isinstance(text, str) else "")
+    finally:
+        if comp is not None:
+            stop(comp)
+        stop(sim)
+    lines = json_lines(text)
+    mission_res = next((d for d in lines if "mission" in d), None)
+    files = next((d["files"] for d in lines if "files" in d), {})
+    if mission_res is None:
+        tail = "\n".join(text.splitlines()[-5:])
+        raise UserError(f"the companion exited {comp.returncode} without a result:\n{tail}")
+    summary = {"mission": mission_res["mission"], "completed": mission_res["completed"],
+               "error": mission_res["error"], "landed": mission_res["landed"],
+               "disarmed": mission_res["disarmed"], "policy": policy,
+               "wall_s": round(time.monotonic() - t0, 1)}
+    for k, p in enumerate(mission_res["perceive"]):
+        pre = "" if k == 0 else f"perceive{k + 1}_"
+        summary.update({f"{pre}outcome": p["outcome"],
+                        f"{pre}confidence": f"{p['initial_confidence']:.4f} -> "
+                                            f"{p['final_confidence']:.4f}",
+                        f"{pre}best_view": p["best_view"], f"{pre}proposals": p["proposals"],
+                        f"{pre}path_m": p["distance_m"], f"{pre}sim_time_s": p["sim_time_s"],
+                        f"{pre}energy_j": p["energy_j"]})
+    summary.update(files)
+    summary["logs"] = f"{out / 'sim.log'}, {out / 'companion.log'}"
     return summary
 
 
-def _add_fly_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--altitude", type=float, default=10.0, help="flight altitude, m")
-    parser.add_argument("--side", type=float, default=20.0, help="side of the square, m")
-    parser.add_argument("--wind", type=float, nargs=3, default=(0.0, 0.0, 0.0),
-                        metavar=("N", "E", "D"), help="steady wind, m/s NED")
-    parser.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"],
-                        default="none", help="Dryden turbulence (default none)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="JSBSim's random seed: its turbulence (default 0)")
-    parser.add_argument("--out", default="out/demo", help="output folder")
+def setup(parser: argparse.ArgumentParser):
+    parser.add_argument("--models", default="models",
+                        help="folder of the detector and navigation networks (default "
+                             "models: the shipped ones)")
+    parser.add_argument("--mission", default=None,
+                        help="mission YAML the companion flies (default "
+                             "mission/examples/demo.yaml)")
+    parser.add_argument("--world", default="eval",
+                        help="vantage sim --world: configs/worlds/NAME.yaml or a .yaml path "
+                             "(default eval, where the demo's car stands)")
+    parser.add_argument("--world-seed", type=int, default=0,
+                        help="its layout seed (default 0)")
+    parser.add_argument("--speed-factor", type=float, default=2.0,
+                        help="sim time per wall second (default 2.0)")
+    parser.add_argument("--policy", default=None,
+                        choices=POLICIES,
+                        help="default: proposed (random if models/nav_proposed.pt is missing)")
+    parser.add_argument("--out", default="out/demo",
+                        help="folder for the logs and the companion's run (default out/demo)")
+    parser.add_argument("--timeout", type=float, default=900.0,
+                        help="wall seconds the companion may take (default 900)")
+    parser.add_argument("--detector", default="ssd-vgg",
+                        help="the companion's detector (as vantage companion --detector): "
+                             "ssd-vgg (default: MODELS/ssd_vgg.pt), onnx, hog-person")
+    parser.add_argument("--detector-file", default=None,
+                        help="its file: an ssd-vgg checkpoint or an onnx adapter YAML")
 
-
-def _print_summary(summary: dict) -> None:
-    width = max(len(k) for k in summary)
-    for key, value in summary.items():
-        print(f"  {key:<{width}}  {value}")
-
-
-def _runner(banner: str):
     def run(args) -> int:
-        print(banner)
-        summary = run_fly(args.altitude, args.side, args.wind, args.turbulence, args.out,
-                          args.seed)
-        _print_summary(summary)
-        return 0 if summary["landed"] and not summary["armed"] else 1
+        print("Vantage demo: vantage sim + vantage companion as processes, one active-"
+              "perception mission over MAVLink ...", flush=True)
+        s = run_demo(args.models, args.mission, args.world, args.world_seed, args.speed_factor,
+                     args.out, args.policy, args.timeout, args.detector, args.detector_file)
+        width = max(len(k) for k in s)
+        for key, value in s.items():
+            print(f"  {key:<{width}}  {value}")
+        return 0 if s["completed"] and s["landed"] else 1
 
     return run
-
-
-def setup_fly(parser: argparse.ArgumentParser):
-    _add_fly_args(parser)
-    return _runner("Flying a take-off, a square of position setpoints and a landing ...")

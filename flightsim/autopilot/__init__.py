@@ -1,0 +1,3 @@
+"""The autopilot: commander (arming, modes, failsafes), navigator and mission
+execution, offboard setpoints, parameters. Imports the vehicle, never the
+MAVLink endpoint."""

@@ -2,7 +2,7 @@
 
 As Webots' Supervisor in the paper: for ``vantage sim --teleport`` and for
 driving the camera streamer and other step observers without the FDM. It
-offers the part of :class:`flightsim.Simulation` that observers and the
+offers the part of :class:`flightsim.vehicle.Simulation` that observers and the
 MAVLink endpoint read — ``time_us``, ``time_s``, ``step(n)``, ``run_for(s)``,
 ``state()`` — so they run unchanged::
 

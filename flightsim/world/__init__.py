@@ -1,0 +1,2 @@
+"""The pybullet world: the scene and its config, meshes, ground, collisions,
+and ``vantage world`` (contact sheets, layout info)."""

@@ -1,0 +1,2 @@
+"""Offline evaluation: the paper's Table I in teleport mode and the episode
+records shared with the flown evaluation."""

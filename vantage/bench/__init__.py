@@ -1,7 +1,7 @@
 """``vantage bench NAME [--json]``: run one benchmark, print its numbers.
 
-With ``--json`` the last line of output is one JSON object. Benchmarks live in
-the package they measure; this table names them. ``vantage bench all`` runs
+With ``--json`` the last line of output is one JSON object. Every benchmark
+lives in this package, one module each; this table names them. ``vantage bench all`` runs
 every one in turn (each with its defaults) and writes ``bench/results.json``
 and ``bench/results.md``; a bench that fails is reported with its error, never
 dropped, and makes the exit status 1.
