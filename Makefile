@@ -28,40 +28,35 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/vantage bench sim --json
 
-# Rebuild the shipped detector from scratch: the dataset of 128
-# appearance-randomised training worlds (configs/detection/train_dr128.yaml: each
-# seed draws its ground and car layout, 22,400 train + 600 val images, 10 min
-# with 2 workers on 21 Dec), then 3 epochs of the first stage from scratch with
-# anchors fitted to the training boxes, the top-down path, each box's 4 best
-# anchors matched (--match-topk 4), the dataset's ignored regions left out
-# (--crowd ignore) and box voting after NMS, the defaults, at wider layers than
-# the default (--widths 16 32 48 64 96 --extra-width 96), every decoded training
-# image kept in memory (--cache-mb 8000: 6.8 GB); then its second stage
-# (perception.detectors.refine): a small network that looks again at each frame's 24 best
-# detections, up close, and gives its class and a box correction, trained 4
-# epochs on the first stage's own detections of every second training image,
-# written into models/ssd_vgg.pt beside the first stage and calibrated again.
-# Shipped since 21 Dec 13:40: 44.2 min of training on 2 cores (21 Dec
-# 12:29-13:13: first stage 34.6, second 9.6; issue 5's limit 60), 0.921 within
-# 30 m on the val worlds (models/README.md, "Three epochs, timed: shipped").
-# `--epochs 5` trains the detector shipped before it (0.936; 60.3 + 22.6 min).
+# Rebuild the shipped detector from scratch (models/README.md): render the
+# dataset of 128 appearance-randomised training worlds
+# (configs/detection/train_dr128.yaml: each seed draws its ground and car
+# layout; 22,400 train + 600 val images), train the first stage 3 epochs from
+# scratch at wider layers than the default (--widths 16 32 48 64 96
+# --extra-width 96; anchors fitted to the training boxes, the top-down path,
+# each box's 4 best anchors matched, the dataset's ignored regions left out and
+# box voting after NMS are the defaults), every decoded training image kept in
+# memory (--cache-mb 8000: 6.8 GB); then its second stage
+# (perception.detectors.refine): a small network that looks again at each
+# frame's 24 best detections, up close, and gives its class and a box
+# correction, trained 4 epochs on the first stage's own detections of every
+# second training image, written into models/ssd_vgg.pt beside the first stage
+# and calibrated again. About 10 min of rendering and 45 min of training on 2
+# cores.
 models: $(STAMP)
 	$(BIN)/vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
 	$(BIN)/vantage train detector --data data/detection_dr128 --out models/ssd_vgg.pt --epochs 3 \
 		--widths 16 32 48 64 96 --extra-width 96 --cache-mb 8000
 	$(BIN)/vantage train refiner --data data/detection_dr128 --detector models/ssd_vgg.pt
 
-# Rebuild the navigation networks from the shipped detector (for the top-down
-# detector of 17 Dec 05:40 they ended >= 0.9 less often than the shipped pair,
-# which came from the detector of commit a382493; for the 3-epoch detector
-# shipped 21 Dec 13:40, 26 / 31 % of the teleport episodes against 86 / 95 %:
-# it is sure of more of the manifold, so its labels ask for short moves;
-# models/README.md): the training
-# manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints, ~10 min on
-# 2 cores, 17 Dec), then the proposed network and the classification baseline (ResNet-18
-# at a 96x168 internal size, 120 views per target; see models/README.md). Labels
-# point to the nearest viewpoint >= 0.95: deeper inside the region the pipeline
-# counts as sure (0.9), measured better than 0.9 labels (docs/navigation.md)
+# Rebuild the navigation networks from the detector in models/: the training
+# manifold (configs/manifold/train.yaml: 40 targets, 44k viewpoints), then the
+# proposed network and the classification baseline (ResNet-18 at a 96x168
+# internal size, 120 views per target). Labels point to the nearest viewpoint
+# >= 0.95: deeper inside the region the pipeline counts as sure (0.9), measured
+# better than 0.9 labels (docs/navigation.md). This recipe does not give back
+# the shipped pair, which came from the manifold of an older detector
+# (models/README.md).
 NAV_TRAIN := --manifold data/manifold --samples-per-target 120 --internal-size 96x168 \
 	--val-seeds 3 --batch-size 32 --threshold 0.95
 nav-models: $(STAMP)
