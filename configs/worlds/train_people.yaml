@@ -1,8 +1,7 @@
 # train_dr.yaml with more persons, a third of them beside a car, and more clutter
-# (tried 18 Dec for issue 5's persons: configs/detection/train_people.yaml). The
-# shipped detector missed near persons standing against a car and took signboards
-# for persons; in train_dr few persons stand by a car (35 of 1,006 on every third
-# training image overlap one), since persons are placed clear of the cars.
+# (the worlds of configs/detection/train_people.yaml). In train_dr few persons
+# stand by a car (35 of 1,006 on every third training image overlap one), since
+# persons are placed clear of the cars; these worlds put them there.
 name: train_people
 extent_m: 100
 spawn_radius_m: 45
