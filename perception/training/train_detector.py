@@ -26,7 +26,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
@@ -48,6 +48,7 @@ from perception.training.detector_metrics import (
     score_correct_pairs,
 )
 from vantage_shared.artifacts import load_training_state, write_bytes_atomic, write_text_atomic
+from vantage_shared.config_cli import Cli, ConfigFlags
 from vantage_shared.configfile import StrictModel
 
 # match_anchors: the lowest IoU at which a box's k best anchors are positives
@@ -60,55 +61,82 @@ ZOOM_KEEP = 0.5
 
 
 class TrainConfig(StrictModel):
-    data: str = Field(description="dataset folder with train.json, val.json, images/")
-    out: str = "models/ssd_vgg.pt"
-    epochs: int = Field(3, ge=1, le=1000)
-    batch_size: int = Field(16, ge=1, le=256)
-    lr: float = Field(2e-3, gt=0, le=1)
-    weight_decay: float = Field(1e-4, ge=0)
-    seed: int = 0
-    # the shipped detector's (models/README.md), as are epochs' default
-    widths: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (
-        16, 32, 48, 64, 96)
-    extra_width: int = Field(96, ge=2, multiple_of=2,
-                             description="the auxiliary layers' width (their 1x1 convs take half)")
-    top_down: bool = Field(True, description="FPN-style top-down path into the stride-8 map")
-    fine_width: int = Field(0, ge=0, le=128, description=(
-        "channels of a stride-4 map for the smallest anchors (0: none); with init, a "
-        "five-map checkpoint grows it, its anchors fitted beside the kept ones"))
-    flip: bool = True
-    photometric: float = Field(0.3, ge=0, le=1, description="jitter strength")
-    calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
-    threads: int = Field(2, ge=1, le=64)
-    max_steps_per_epoch: int | None = Field(None, ge=1)
+    """How ``train`` trains ``ssd-vgg``; the defaults are the shipped detector's
+    recipe (models/README.md). ``vantage train detector`` takes its flags from
+    these fields (:class:`~vantage_shared.config_cli.ConfigFlags`)."""
+
+    data: str = Field(description="the COCO dataset folder (vantage data detection): "
+                                  "train.json, val.json, images/")
+    out: str = Field("models/ssd_vgg.pt", description="the checkpoint to write; its sidecar "
+                     ".json, .log.csv and plots go beside it")
+    epochs: int = Field(3, ge=1, le=1000, description="passes over the train split, one "
+                        "one-cycle schedule across them")
+    batch_size: int = Field(16, ge=1, le=256, description="images a step")
+    lr: float = Field(2e-3, gt=0, le=1, description="Adam's peak learning rate, on a "
+                                                    "one-cycle schedule")
+    weight_decay: float = Field(1e-4, ge=0, description="Adam's weight decay")
+    seed: int = Field(0, description="seeds the weights, the image order and the augmentation")
+    widths: Annotated[tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt, PositiveInt],
+                      Cli(metavar="W")] = Field(
+        (16, 32, 48, 64, 96), description="channels of the stem, the stride-4 block, the "
+        "stride-8 map, the stride-16 block and conv6/7")
+    extra_width: int = Field(96, ge=2, multiple_of=2, description=(
+        "channels of the stride-32, 64 and 128 maps, their 1x1 convs taking half"))
+    top_down: bool = Field(True, description="an FPN-style path from the stride-16 map into "
+                                             "the stride-8 one")
+    fine_width: Annotated[int, Cli(metavar="C")] = Field(0, ge=0, le=128, description=(
+        "channels of a stride-4 feature map (FPN's P2: the stem's features plus the "
+        "stride-8 map's) for the smallest anchors, 0 for none; with init, a five-map "
+        "checkpoint grows it, n_anchors then counting the kept anchors too"))
+    flip: bool = Field(True, description="horizontal flips, each image with probability 0.5")
+    photometric: float = Field(0.3, ge=0, le=1, description="jitter strength: brightness, "
+                               "contrast and saturation factors uniform in 1 +- this")
+    calibration: Literal["temperature", "isotonic", "none"] = Field(
+        "isotonic", description="the score calibration, fitted on the val split's "
+        "detections; its ECE is scored held out, world by world")
+    threads: int = Field(2, ge=1, le=64, description="torch threads")
+    max_steps_per_epoch: int | None = Field(None, ge=1, description="cut each epoch short "
+                                            "(None: every image)")
     init: str | None = Field(None, description="warm start from this ssd-vgg checkpoint")
     anchors: Literal["fit", "torchvision"] = Field(
-        "fit", description="fit: pixel anchors fitted to the train boxes "
-                           "(perception.detectors.anchors); "
-                           "torchvision: its scales x aspect ratios")
-    n_anchors: int = Field(26, ge=5, le=64, description="anchors per image location, all maps")
-    match_topk: int = Field(4, ge=1, le=64, description=(
-        "every box's k best anchors are positives where their IoU reaches "
-        f"{MATCH_FLOOR_IOU} (1: SSD's matching; perception.training.train_detector.match_anchors)"))
+        "fit", description="fit: anchors in pixels fitted to the train boxes "
+                           "(perception.detectors.anchors); torchvision: SSD's scales x "
+                           "aspect ratios, relative to W and H")
+    n_anchors: int = Field(26, ge=5, le=64, description="anchors per image location, summed "
+                                                        "over the maps")
+    match_topk: Annotated[int, Cli(metavar="K")] = Field(4, ge=1, le=64, description=(
+        f"each box's K best anchors are positives too where their IoU reaches "
+        f"{MATCH_FLOOR_IOU} (match_anchors); 1 is SSD's own matching"))
     crowd: Literal["ignore", "positive"] = Field("ignore", description=(
-        "the dataset's ignored (iscrowd) boxes: ignore = their anchors are neither "
-        "positives nor background (ignored_anchors); positive = trained as objects, "
-        "as every detector shipped before 17 Dec 21:28 was"))
-    zoom: float = Field(0.0, ge=0, le=1, description=(
-        "probability of a zoom-in crop per image (zoom_batch): more large targets"))
-    zoom_min_scale: float = Field(0.5, ge=0.1, le=1, description=(
-        "the smallest crop, as a share of the frame's width and height"))
+        "the dataset's ignored (iscrowd) boxes, targets under min_box_px or mostly hidden: "
+        "ignore leaves their anchors out of both positives and background "
+        "(ignored_anchors); positive trains them as objects"))
+    zoom: Annotated[float, Cli(metavar="P")] = Field(0.0, ge=0, le=1, description=(
+        "zoom into a random crop of the frame with probability P (SSD's random-crop "
+        "augmentation at the frame's aspect ratio; zoom_batch): more large targets"))
+    zoom_min_scale: Annotated[float, Cli(metavar="S")] = Field(0.5, ge=0.1, le=1, description=(
+        "the smallest zoom crop, as a share of the frame's width and height: 0.5 makes "
+        "targets up to 2x larger"))
     cls_loss: Literal["mining", "focal"] = Field("mining", description=(
-        "mining: SSD's cross-entropy over the positives and the 3:1 hardest negatives; "
-        "focal: every anchor's cross-entropy times (1 - p_true)^focal_gamma (ssd_losses)"))
+        "the classification loss (ssd_losses). mining: SSD's cross-entropy of the "
+        "positives and the 3:1 hardest negatives; focal: RetinaNet's focal loss over every "
+        "anchor (softmax: each anchor's cross-entropy times (1 - p_true)^focal_gamma), the "
+        "heads starting at 1 % objects"))
     focal_gamma: float = Field(2.0, ge=0, le=5, description="the focal loss's exponent")
-    near_weight: float = Field(1.0, ge=1, le=100, description=(
-        "an image showing a target within near_m is drawn this many times as often as "
-        "one that does not (1: every image once an epoch; near_order)"))
-    near_m: float = Field(30.0, gt=0, description="the distance near_weight counts as near")
-    diou_weight: float = Field(0.0, ge=0, le=20, description=(
-        "adds this many times the distance-IoU loss of the decoded positive boxes to "
-        "the smooth-L1 box loss (ssd_losses; 0: SSD's box loss alone)"))
+    near_weight: Annotated[float, Cli(metavar="W")] = Field(1.0, ge=1, le=100, description=(
+        "draw images that show a target within near_m metres W times as often as the "
+        "others, with replacement (near_order); 1 draws each image once an epoch"))
+    near_m: Annotated[float, Cli(metavar="M")] = Field(30.0, gt=0, description=(
+        "the distance, m, that near_weight counts as near: issue 5's accuracy range"))
+    diou_weight: Annotated[float, Cli(metavar="W")] = Field(0.0, ge=0, le=20, description=(
+        "add W times the distance-IoU loss of the decoded positive boxes to the smooth-L1 "
+        "box loss (ssd_losses); 0 is SSD's box loss alone"))
+
+
+#: the fields ``vantage train detector`` has no flag for: what the recipe fixes
+#: (weight decay, flips, jitter), the run's threads and a test's short epochs
+TRAIN_FLAGS = ConfigFlags(TrainConfig, exclude=("weight_decay", "flip", "photometric",
+                                                "threads", "max_steps_per_epoch"))
 
 
 def available_memory_mb() -> float | None:
@@ -702,78 +730,9 @@ def recalibrate(checkpoint: str | Path, data: str | Path, kind: str, command: st
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--data", required=True, help="COCO dataset folder")
-    parser.add_argument("--out", default="models/ssd_vgg.pt",
-                        help="the checkpoint to write, its sidecar .json, .log.csv and plots "
-                             "beside it (default models/ssd_vgg.pt)")
-    parser.add_argument("--epochs", type=int, default=3,
-                        help="passes over the train split, one one-cycle schedule across them "
-                             "(default 3, the shipped detector's: 34.6 min on 2 cores, 21 Dec)")
-    parser.add_argument("--batch-size", type=int, default=16, help="images a step (default 16)")
-    parser.add_argument("--lr", type=float, default=2e-3,
-                        help="the one-cycle schedule's peak learning rate (default 0.002)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seeds the weights, the image order and the augmentation "
-                             "(default 0)")
-    parser.add_argument("--init", default=None, help="warm start from this checkpoint")
-    parser.add_argument("--calibration", choices=["temperature", "isotonic", "none"],
-                        default="isotonic",
-                        help="the score calibration, fitted on the val split's detections; "
-                             "its ECE is scored held out, world by world (default isotonic)")
-    parser.add_argument("--anchors", choices=["fit", "torchvision"], default="fit",
-                        help="fit: anchors in pixels fitted to the train boxes (default); "
-                             "torchvision: SSD's scales x aspect ratios, relative to W and H")
-    parser.add_argument("--n-anchors", type=int, default=26,
-                        help="anchors per location summed over the maps (default 26)")
-    parser.add_argument("--top-down", action=argparse.BooleanOptionalAction, default=True,
-                        help="FPN-style path from the stride-16 map into the stride-8 one "
-                             "(default: on; --no-top-down for the detector shipped until 17 Dec)")
-    parser.add_argument("--fine-width", type=int, default=0, metavar="C",
-                        help="add a stride-4 feature map of C channels (FPN's P2: the stem's "
-                             "features plus the stride-8 map's) for the smallest anchors; "
-                             "with --init, a five-map checkpoint grows it, --n-anchors then "
-                             "counting the kept anchors too (default 0: none)")
-    parser.add_argument("--widths", type=int, nargs=5, default=[16, 32, 48, 64, 96],
-                        metavar="W", help="channels of the stem, the stride-4 block, the "
-                        "stride-8 map, the stride-16 block and conv6/7 (default 16 32 48 64 "
-                        "96, the shipped detector's; 16 24 32 48 64 before 18 Dec)")
-    parser.add_argument("--extra-width", type=int, default=96,
-                        help="channels of the stride-32, 64 and 128 maps (default 96; 64 "
-                             "before 18 Dec)")
+    TRAIN_FLAGS.add_to(parser)
     parser.add_argument("--recalibrate", action="store_true",
                         help="only re-evaluate and re-calibrate the trained --out checkpoint")
-    parser.add_argument("--match-topk", type=int, default=4, metavar="K",
-                        help="each box's K best anchors are positives too where their IoU "
-                             f"reaches {MATCH_FLOOR_IOU} (default 4, the shipped detector's; "
-                             "1: SSD's own matching)")
-    parser.add_argument("--crowd", choices=("ignore", "positive"), default="ignore",
-                        help="the dataset's ignored (iscrowd) boxes, targets under min_box_px "
-                             "or mostly hidden: ignore (default) leaves their anchors out of "
-                             "the background; positive trains them as objects (the detectors "
-                             "shipped before 17 Dec 21:28)")
-    parser.add_argument("--zoom", type=float, default=0.0, metavar="P",
-                        help="zoom into a random crop of the frame with probability P "
-                             "(SSD's random-crop augmentation at the frame's aspect ratio; "
-                             "default 0)")
-    parser.add_argument("--zoom-min-scale", type=float, default=0.5, metavar="S",
-                        help="the smallest zoom crop, as a share of the frame's width and "
-                             "height (default 0.5: targets up to 2x larger)")
-    parser.add_argument("--cls-loss", choices=("mining", "focal"), default="mining",
-                        help="mining (default): SSD's cross-entropy of the positives and the "
-                             "3:1 hardest negatives; focal: RetinaNet's focal loss over every "
-                             "anchor (softmax), the heads starting at 1 %% objects")
-    parser.add_argument("--focal-gamma", type=float, default=2.0,
-                        help="the focal loss's exponent (default 2)")
-    parser.add_argument("--near-weight", type=float, default=1.0, metavar="W",
-                        help="draw images that show a target within --near-m W times as "
-                             "often as the others, with replacement (default 1: each image "
-                             "once an epoch)")
-    parser.add_argument("--near-m", type=float, default=30.0, metavar="M",
-                        help="the distance --near-weight counts as near (default 30, issue "
-                             "5's accuracy range)")
-    parser.add_argument("--diou-weight", type=float, default=0.0, metavar="W",
-                        help="add W times the distance-IoU loss of the decoded positive "
-                             "boxes to the smooth-L1 box loss (default 0: SSD's box loss)")
     parser.add_argument("--cache-mb", type=float, default=4096,
                         help="keep up to this many MB of decoded training images in memory "
                              "(default 4096; 0 decodes every image on every visit; never "
@@ -782,25 +741,12 @@ def setup(parser: argparse.ArgumentParser):
                         help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
-        from vantage_shared.configfile import validate_mapping
-
         if args.recalibrate:
             result = recalibrate(args.out, args.data, args.calibration,
                                  "vantage " + " ".join(sys.argv[1:]))
             print(json.dumps({k: result[k] for k in ("ece_before", "ece_after") if k in result}))
             return 0
-        cfg = validate_mapping(TrainConfig, {
-            "data": args.data, "out": args.out, "epochs": args.epochs,
-            "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "init": args.init,
-            "calibration": args.calibration, "anchors": args.anchors,
-            "n_anchors": args.n_anchors, "top_down": args.top_down, "widths": args.widths,
-            "fine_width": args.fine_width,
-            "extra_width": args.extra_width, "match_topk": args.match_topk,
-            "crowd": args.crowd, "zoom": args.zoom, "zoom_min_scale": args.zoom_min_scale,
-            "cls_loss": args.cls_loss, "focal_gamma": args.focal_gamma,
-            "near_weight": args.near_weight, "near_m": args.near_m,
-            "diou_weight": args.diou_weight},
-            "command line")
+        cfg = TRAIN_FLAGS.build(args)
         if args.cache_mb < 0:
             raise ValueError(f"--cache-mb: {args.cache_mb} is negative")
         result = train(cfg, progress=not args.no_progress, command="vantage " +

@@ -27,11 +27,11 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from perception.navigation.policies import DiscreteMoves, MoveClassifier, ProposalNet, to_tensor
 from perception.navigation.policy_files import NAV_FORMAT
@@ -42,41 +42,100 @@ from vantage_shared.artifacts import (
     write_bytes_atomic,
     write_text_atomic,
 )
+from vantage_shared.config_cli import Cli, ConfigFlags
 from vantage_shared.configfile import StrictModel
 
 
+def _hw_text(hw: tuple[int, int] | None) -> str:
+    return "full" if hw is None else f"{hw[0]}x{hw[1]}"
+
+
+def _hw(flag: str, text: str, alternative: str = "") -> tuple[int, int]:
+    try:
+        hw = tuple(int(v) for v in text.lower().split("x"))
+    except ValueError:
+        hw = ()
+    if len(hw) != 2 or min(hw) < 32:
+        raise ValueError(f"{flag} must be HxW (each >= 32){alternative}, got {text!r}")
+    return hw
+
+
+def _internal_size(text: str) -> tuple[int, int] | None:
+    return None if text == "full" else _hw("--internal-size", text, " or 'full'")
+
+
+def _crop(text: str) -> tuple[int, int]:
+    crop = _hw("--crop", text)
+    if crop[0] > 240 or crop[1] > 420:
+        raise ValueError(f"--crop {text} is larger than the 240x420 image")
+    return crop
+
+
 class NavTrainConfig(StrictModel):
-    manifold: str = "data/manifold"
-    model: Literal["proposed", "classification"] = "proposed"
-    out: str = "models/nav_proposed.pt"
-    threshold: float = Field(0.9, gt=0, le=1)
-    val_seeds: tuple[int, ...] = (3,)
-    epochs: int = Field(20, ge=1)
-    batch_size: int = Field(16, ge=1)
-    lr: float = Field(1e-3, gt=0)
-    patience: int = Field(4, ge=1)
-    flip: bool = True
-    #: photometric jitter (gain and offset on the normalised image), 0 = off
-    jitter: float = Field(0.2, ge=0, le=1)
-    seed: int = 0
-    max_samples_per_target: int | None = Field(None, ge=1)
-    #: train only on the viewpoints where the pipeline triggers (target visible,
-    #: confidence below the threshold): the only images the network is shown
-    below_threshold_only: bool = True
-    image_hw: tuple[int, int] = (240, 420)
-    #: the size the network resizes its 420×240 input to (None = full size)
-    internal_hw: tuple[int, int] | None = (120, 210)
-    #: the centre window cut out of the 240×420 image before the resize (None =
-    #: the whole frame): the target at a finer scale, the surroundings cut off
-    crop_hw: tuple[int, int] | None = None
-    threads: int = Field(2, ge=1)
-    #: keep the rendered views in ``<manifold>/cache`` for the next run
-    cache: bool = True
-    #: proposed: tau of an expectile loss on the translation. Below 0.5, a
-    #: prediction short of the label's approach costs more than one past it
-    #: (weights 2(1 - tau) and 2 tau): Phase 3 keeps the best view on the way, so
-    #: flying past the nearest sure viewpoint costs only path. 0.5 = squared error
-    approach_expectile: float = Field(0.5, gt=0, lt=1)
+    """How ``train_nav`` trains a navigation network; ``vantage train nav``
+    takes its flags from these fields (:data:`NAV_FLAGS`)."""
+
+    manifold: str = Field("data/manifold", description="the manifold folder, as vantage "
+                                                       "manifold build writes it")
+    model: Literal["proposed", "classification"] = Field(
+        "proposed", description="proposed: the paper's regression network; classification: "
+        "its baseline over discrete moves")
+    out: str | None = Field(None, description="the checkpoint to write (default: "
+                                              "models/nav_MODEL.pt)")
+    threshold: Annotated[float, Cli(choices=(0.7, 0.8, 0.9, 0.95, 0.98))] = Field(
+        0.9, gt=0, le=1, description="the label threshold: a viewpoint's label is the move "
+        "to the nearest viewpoint at least this sure")
+    val_seeds: tuple[int, ...] = Field((3,), description="manifold worlds held out for early "
+                                                          "stopping")
+    epochs: int = Field(20, ge=1, description="at most")
+    batch_size: int = Field(16, ge=1, description="images a step")
+    lr: float = Field(1e-3, gt=0, description="Adam's learning rate")
+    patience: int = Field(4, ge=1, description="early stopping: epochs without a better val "
+                                               "loss")
+    flip: bool = Field(True, description="horizontal flips, each image with probability 0.5 "
+                                         "(the rotation label negated)")
+    jitter: float = Field(0.2, ge=0, le=1, description="photometric jitter (gain and offset "
+                          "on the normalised image), 0 = off")
+    seed: int = Field(0, description="initial weights, sample draw and augmentation")
+    max_samples_per_target: Annotated[int | None, Cli(flag="--samples-per-target")] = Field(
+        None, ge=1, description="subsample each target's viewpoints to this many (seeded)")
+    below_threshold_only: bool = Field(True, description=(
+        "train only on the viewpoints where the pipeline triggers (target visible, "
+        "confidence below the threshold): the only images the network is shown"))
+    image_hw: tuple[int, int] = Field((240, 420), description="the camera image's size")
+    internal_hw: Annotated[tuple[int, int] | None, Cli(
+        flag="--internal-size", metavar="HxW", parse=_internal_size, text=_hw_text)] = Field(
+        (120, 210), description="the size the network resizes its 240x420 input to; "
+        "None ('full') for none")
+    crop_hw: Annotated[tuple[int, int] | None, Cli(flag="--crop", metavar="HxW",
+                                                   parse=_crop)] = Field(
+        None, description="cut this centre window out of the 240x420 image before the "
+        "resize: the target at a finer scale, the surroundings cut off (the camera is "
+        "aimed at the target; default: the whole frame)")
+    threads: int = Field(2, ge=1, description="torch threads")
+    cache: bool = Field(True, description="keep the rendered views in <manifold>/cache for "
+                                          "the next run")
+    approach_expectile: Annotated[float, Cli(metavar="TAU")] = Field(
+        0.5, gt=0, lt=1, description=(
+            "proposed: tau of an expectile loss on the translation. Below 0.5, a prediction "
+            "short of the label's approach costs more than one past it (weights 2(1 - tau) "
+            "and 2 tau): Phase 3 keeps the best view on the way, so flying past the nearest "
+            "sure viewpoint costs only path. 0.5 is squared error"))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _out_by_model(cls, data):
+        if isinstance(data, dict) and data.get("out") is None:
+            data = {**data, "out": f"models/nav_{data.get('model', 'proposed')}.pt"}
+        return data
+
+
+#: the fields ``vantage train nav`` has no flag for: what the paper's recipe
+#: fixes (learning rate, flips, jitter, the pipeline's images), the camera's
+#: size, the run's threads and cache
+NAV_FLAGS = ConfigFlags(NavTrainConfig, exclude=(
+    "lr", "flip", "jitter", "below_threshold_only", "image_hw", "threads", "cache"))
+
 
 class ManifoldSamples:
     """(world seed, target center, angle, radius, rotation label, translation label)."""
@@ -360,59 +419,12 @@ def save_nav(path: str | Path, net: torch.nn.Module, meta: dict) -> Path:
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--manifold", default="data/manifold", help="manifold folder")
-    parser.add_argument("--model", choices=["proposed", "classification"], default="proposed",
-                        help="proposed: the paper's regression network; classification: "
-                             "its baseline over discrete moves (default proposed)")
-    parser.add_argument("--out", default=None, help="checkpoint (default models/nav_MODEL.pt)")
-    parser.add_argument("--threshold", type=float, default=0.9,
-                        choices=[0.7, 0.8, 0.9, 0.95, 0.98], help="label threshold")
-    parser.add_argument("--epochs", type=int, default=20, help="at most (default 20)")
-    parser.add_argument("--patience", type=int, default=4, help="early stopping, in epochs")
-    parser.add_argument("--batch-size", type=int, default=16, help="(default 16)")
-    parser.add_argument("--samples-per-target", type=int, default=None,
-                        help="subsample each target's viewpoints to this many (seeded)")
-    parser.add_argument("--internal-size", default="120x210", metavar="HxW",
-                        help="size the network resizes its 240x420 input to; 'full' for none")
-    parser.add_argument("--crop", default=None, metavar="HxW",
-                        help="cut this centre window out of the 240x420 image before the "
-                             "resize (the camera is aimed at the target; default: the whole "
-                             "frame)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="initial weights, sample draw and augmentation (default 0)")
-    parser.add_argument("--val-seeds", type=int, nargs="+", default=[3],
-                        help="manifold worlds held out for early stopping")
-    parser.add_argument("--approach-expectile", type=float, default=0.5, metavar="TAU",
-                        help="proposed: below 0.5, stopping short of the label's approach "
-                             "costs more than flying past it (default 0.5: squared error)")
+    NAV_FLAGS.add_to(parser)
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
-        from vantage_shared.configfile import validate_mapping
-
-        def size(flag: str, text: str, alternative: str = "") -> tuple[int, int]:
-            try:
-                hw = tuple(int(v) for v in text.lower().split("x"))
-            except ValueError:
-                hw = ()
-            if len(hw) != 2 or min(hw) < 32:
-                raise ValueError(f"{flag} must be HxW (each >= 32){alternative}, got {text!r}")
-            return hw
-
-        hw = (None if args.internal_size == "full"
-              else size("--internal-size", args.internal_size, " or 'full'"))
-        crop = None if args.crop is None else size("--crop", args.crop)
-        if crop and (crop[0] > 240 or crop[1] > 420):
-            raise ValueError(f"--crop {args.crop} is larger than the 240x420 image")
-        cfg = validate_mapping(NavTrainConfig, {
-            "manifold": args.manifold, "model": args.model,
-            "out": args.out or f"models/nav_{args.model}.pt", "threshold": args.threshold,
-            "epochs": args.epochs, "patience": args.patience, "batch_size": args.batch_size,
-            "max_samples_per_target": args.samples_per_target, "internal_hw": hw,
-            "val_seeds": args.val_seeds, "approach_expectile": args.approach_expectile,
-            "crop_hw": crop, "seed": args.seed},
-            "command line")
+        cfg = NAV_FLAGS.build(args)
         meta = train_nav(cfg, progress=not args.no_progress,
                          command="vantage " + " ".join(sys.argv[1:]))
         print(json.dumps({"best_val_loss": meta["best_val_loss"], "epochs": len(meta["log"]),

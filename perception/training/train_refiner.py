@@ -29,7 +29,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
@@ -46,33 +46,50 @@ from vantage_shared.artifacts import (
     load_training_state,
     write_bytes_atomic,
 )
+from vantage_shared.config_cli import Cli, ConfigFlags
 from vantage_shared.configfile import StrictModel
 
 
 class RefinerTrainConfig(StrictModel):
+    """How ``train_refiner`` trains the second stage; ``vantage train refiner``
+    takes its flags from these fields (:data:`REFINER_FLAGS`)."""
+
     detector: str = Field("models/ssd_vgg.pt", description="the trained ssd-vgg checkpoint")
-    data: str = Field(description="dataset folder with train.json, val.json, images/")
+    data: str = Field(description="the COCO dataset folder it was trained on: train.json, "
+                                  "val.json, images/")
     out: str | None = Field(None, description="where the detector with its refiner goes "
                                               "(default: the detector's file)")
-    image_step: int = Field(2, ge=1, description="every n-th training image gives examples")
-    epochs: int = Field(4, ge=1, le=200)
-    batch_size: int = Field(256, ge=8, le=8192)
-    lr: float = Field(3e-3, gt=0, le=1)
-    weight_decay: float = Field(1e-4, ge=0)
-    fg_iou: float = Field(0.5, gt=0, le=1)
-    reg_iou: float = Field(0.3, gt=0, le=1)
-    box_weight: float = Field(1.0, ge=0)
-    colour: float = Field(0.0, ge=0, le=1, description="colour jitter: saturation scaled "
-                          "by 1 +- colour, each channel's gain by 1 +- colour/2")
+    image_step: Annotated[int, Cli(metavar="N")] = Field(
+        2, ge=1, description="every N-th training image gives examples")
+    epochs: int = Field(4, ge=1, le=200, description="passes over the examples")
+    batch_size: int = Field(256, ge=8, le=8192, description="examples a step")
+    lr: float = Field(3e-3, gt=0, le=1, description="AdamW's peak learning rate, on a "
+                                                    "one-cycle schedule")
+    weight_decay: float = Field(1e-4, ge=0, description="AdamW's weight decay")
+    fg_iou: float = Field(0.5, gt=0, le=1, description="a detection at this IoU with a box "
+                                                       "is that box's class")
+    reg_iou: float = Field(0.3, gt=0, le=1, description="a detection of the right class at "
+                           "this IoU with a box learns the correction to it")
+    box_weight: float = Field(1.0, ge=0, description="the box loss's weight beside the class "
+                                                     "loss")
+    colour: Annotated[float, Cli(metavar="C")] = Field(0.0, ge=0, le=1, description=(
+        "colour jitter: saturation x (1 +- C), each channel's gain x (1 +- C/2)"))
     # the architecture: RefinerConfig's defaults
     crop: int = RefinerConfig.crop
     context: float = RefinerConfig.context
     widths: tuple[int, int, int] = RefinerConfig.widths
     hidden: int = RefinerConfig.hidden
     max_boxes: int = RefinerConfig.max_boxes
-    seed: int = 0
-    threads: int = Field(2, ge=1, le=64)
-    calibration: Literal["temperature", "isotonic", "none"] = "isotonic"
+    seed: int = Field(0, description="the refiner's initial weights and the example order")
+    threads: int = Field(2, ge=1, le=64, description="torch threads")
+    calibration: Literal["temperature", "isotonic", "none"] = Field(
+        "isotonic", description="the score calibration of the refined scores")
+
+
+#: the fields ``vantage train refiner`` has a flag for; the others keep the
+#: recipe's values (the architecture: RefinerConfig's)
+REFINER_FLAGS = ConfigFlags(RefinerTrainConfig, only=(
+    "detector", "data", "out", "image_step", "epochs", "lr", "fg_iou", "colour", "seed"))
 
 
 def label_examples(boxes: np.ndarray, labels: np.ndarray, truth: np.ndarray,
@@ -346,33 +363,11 @@ def train_refiner(cfg: RefinerTrainConfig, progress: bool = True,
 
 
 def setup(parser: argparse.ArgumentParser):
-    parser.add_argument("--detector", default="models/ssd_vgg.pt",
-                        help="the trained ssd-vgg checkpoint (default models/ssd_vgg.pt)")
-    parser.add_argument("--data", required=True, help="the COCO dataset folder it was trained on")
-    parser.add_argument("--out", default=None,
-                        help="where the detector with its refiner goes (default: --detector)")
-    parser.add_argument("--image-step", type=int, default=2, metavar="N",
-                        help="every N-th training image gives examples (default 2)")
-    parser.add_argument("--epochs", type=int, default=4,
-                        help="passes over the examples (default 4, the shipped refiner's)")
-    parser.add_argument("--lr", type=float, default=3e-3,
-                        help="AdamW's peak learning rate, one-cycle (default 0.003)")
-    parser.add_argument("--fg-iou", type=float, default=0.5,
-                        help="a detection at this IoU with a box is that box's class (0.5)")
-    parser.add_argument("--colour", type=float, default=0.0, metavar="C",
-                        help="colour jitter: saturation x (1 +- C), each channel's gain "
-                             "x (1 +- C/2) (default 0)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="the refiner's initial weights and the example order (default 0)")
+    REFINER_FLAGS.add_to(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     def run(args) -> int:
-        from vantage_shared.configfile import validate_mapping
-
-        cfg = validate_mapping(RefinerTrainConfig, {
-            "detector": args.detector, "data": args.data, "out": args.out,
-            "image_step": args.image_step, "epochs": args.epochs, "lr": args.lr,
-            "fg_iou": args.fg_iou, "colour": args.colour, "seed": args.seed}, "command line")
+        cfg = REFINER_FLAGS.build(args)
         result = train_refiner(cfg, progress=not args.no_progress,
                                command="vantage " + " ".join(sys.argv[1:]))
         print(json.dumps({k: result[k] for k in ("metrics", "ece_before", "ece_after")
