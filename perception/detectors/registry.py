@@ -25,10 +25,12 @@ import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from pydantic import Field, model_validator
 
+from vantage_shared.config_cli import Cli
 from vantage_shared.configfile import StrictModel
 
 
@@ -192,9 +194,10 @@ class DetectorChoice(StrictModel):
 
     detector: str = Field("ssd-vgg", description="a registered detector: ssd-vgg, onnx, "
                                                  "hog-person")
-    checkpoint: str | None = Field(
-        "models/ssd_vgg.pt", description="the detector's file: an ssd-vgg checkpoint, an onnx "
-        "adapter YAML, none for hog-person")
+    checkpoint: Annotated[str | None, Cli(flag="--detector-file", aliases=("--checkpoint",))] = \
+        Field("models/ssd_vgg.pt", description="the detector's file: an ssd-vgg checkpoint, an "
+              "onnx adapter YAML (vantage export detector writes one), none for hog-person; a "
+              "detector other than ssd-vgg takes none unless one is named")
 
     @model_validator(mode="before")
     @classmethod

@@ -40,7 +40,8 @@ from pydantic import Field, model_validator
 
 from perception.training.coco import coco_dict, write_coco
 from vantage_shared.artifacts import write_bytes_atomic, write_text_atomic
-from vantage_shared.configfile import StrictModel, load_yaml
+from vantage_shared.config_cli import ConfigFlags
+from vantage_shared.configfile import StrictModel
 
 CLASSES = ("car", "person")
 
@@ -49,8 +50,10 @@ class DetectionDatasetConfig(StrictModel):
     world: str = "train"
     train_seeds: tuple[int, ...] = (0, 1, 2, 3)
     val_seeds: tuple[int, ...] = (100, 101)
-    images_per_world: int = Field(700, ge=1, le=100_000)
-    val_images_per_world: int = Field(300, ge=1, le=100_000)
+    images_per_world: int = Field(700, ge=1, le=100_000, description="images of each train "
+                                                                     "world")
+    val_images_per_world: int = Field(300, ge=1, le=100_000, description="images of each val "
+                                                                         "world")
     n_angles: int = Field(76, ge=2)
     n_radii: int = Field(65, ge=1)
     min_radius_m: float = Field(4.0, gt=0)
@@ -63,7 +66,7 @@ class DetectionDatasetConfig(StrictModel):
     min_visible_fraction: float = Field(0.2, ge=0, le=1, description=(
         "a box whose target the image shows less of (occlusion and the frame's border "
         "both count: visible_fraction x in_frame_fraction) is ignored"))
-    seed: int = 0
+    seed: int = Field(0, description="the viewpoint sampling's seed")
 
     @model_validator(mode="after")
     def _split_by_world(self):
@@ -289,6 +292,12 @@ def finalize(cfg: DetectionDatasetConfig, out: Path, command: str | None) -> dic
     return sidecar
 
 
+#: the fields ``vantage data detection`` has a flag for, each over the
+#: ``--config`` file's value (or the default)
+DATASET_FLAGS = ConfigFlags(DetectionDatasetConfig, overrides="the --config file's",
+                            only=("images_per_world", "val_images_per_world", "seed"))
+
+
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("what", choices=["detection"], help="which dataset")
     parser.add_argument("--out", default="data/detection",
@@ -297,10 +306,7 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--config", default=None,
                         help="YAML DetectionDatasetConfig (configs/detection/*.yaml; default: "
                              "its defaults, four train worlds and two val worlds)")
-    parser.add_argument("--images-per-world", type=int, default=None,
-                        help="images of each train world (default: the config's)")
-    parser.add_argument("--val-images-per-world", type=int, default=None,
-                        help="images of each val world (default: the config's)")
+    DATASET_FLAGS.add_to(parser)
     parser.add_argument("--workers", type=int, default=2,
                         help="render processes (default 2; 1: this process); with --backend "
                              "ray and no --address, the CPUs of the local Ray instance")
@@ -310,20 +316,10 @@ def setup(parser: argparse.ArgumentParser):
                         help="Ray cluster address (--backend ray; default: a local Ray "
                              "instance); this checkout is shipped to the workers, and what "
                              "they render comes back here")
-    parser.add_argument("--seed", type=int, default=None,
-                        help="the viewpoint sampling's seed (default: the config's)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def run(args) -> int:
-        from vantage_shared.configfile import validate_mapping
-
-        over = {k: v for k, v in (("images_per_world", args.images_per_world),
-                                  ("val_images_per_world", args.val_images_per_world),
-                                  ("seed", args.seed)) if v is not None}
-        if args.config:
-            cfg = load_yaml(DetectionDatasetConfig, args.config, over)
-        else:
-            cfg = validate_mapping(DetectionDatasetConfig, over, "command line")
+        cfg = DATASET_FLAGS.build(args, file=args.config)
         if args.workers < 1:
             raise ValueError("--workers must be >= 1")
         result = build(cfg, args.out, workers=args.workers, progress=not args.no_progress,

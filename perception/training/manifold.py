@@ -32,7 +32,7 @@ from pydantic import Field
 from perception.detectors.registry import Detection, DetectorChoice, ground_truth_confidence
 from perception.navigation.viewpoints import ViewpointGrid, labels
 from vantage_shared.artifacts import write_bytes_atomic, write_figure_png, write_text_atomic
-from vantage_shared.configfile import load_yaml
+from vantage_shared.config_cli import ConfigFlags
 
 
 class ManifoldConfig(DetectorChoice):
@@ -344,31 +344,26 @@ def plot_label_mapping(m: dict, path: str | Path, radius_index: int | None = Non
     return write_figure_png(path, fig)
 
 
+#: the detector whose confidence the manifold maps, over the ``--config`` file's
+MANIFOLD_FLAGS = ConfigFlags(ManifoldConfig, only=("detector", "checkpoint"),
+                             overrides="the --config file's")
+
+
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("action", choices=["build", "plot"], help="build, or plot a built one")
     parser.add_argument("--out", default="data/manifold", help="manifold folder")
     parser.add_argument("--config", default=None, help="YAML ManifoldConfig")
-    parser.add_argument("--detector", default=None,
-                        help="the detector whose confidence it maps: ssd-vgg (default), onnx, "
-                             "hog-person; another than ssd-vgg takes no file from the config")
-    parser.add_argument("--detector-file", "--checkpoint", dest="checkpoint", default=None,
-                        help="that detector's file: an ssd-vgg checkpoint (default "
-                             "models/ssd_vgg.pt) or an onnx adapter YAML (vantage export "
-                             "detector writes one); hog-person takes none")
+    MANIFOLD_FLAGS.add_to(parser)
     parser.add_argument("--workers", type=int, default=2,
                         help="processes rendering and detecting (default 2: one per core)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress bar (for logs and CI)")
 
     def run(args) -> int:
-        from vantage_shared.configfile import validate_mapping
-
-        over = {k: v for k, v in (("detector", args.detector),
-                                  ("checkpoint", args.checkpoint)) if v is not None}
+        extra = {}
         if args.detector not in (None, "ssd-vgg") and args.checkpoint is None:
-            over["checkpoint"] = None  # not the config's ssd-vgg file: that detector's own
-        cfg = (load_yaml(ManifoldConfig, args.config, over) if args.config
-               else validate_mapping(ManifoldConfig, over, "command line"))
+            extra["checkpoint"] = None  # not the config's ssd-vgg file: that detector's own
+        cfg = MANIFOLD_FLAGS.build(args, file=args.config, **extra)
         out = Path(args.out)
         if args.action == "build":
             build(cfg, out, progress=not args.no_progress, workers=args.workers,
