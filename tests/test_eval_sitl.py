@@ -211,26 +211,43 @@ def test_report_has_the_table_the_counts_and_the_teleport_difference():
     assert csv_text.splitlines()[0].startswith("policy,episode,attempt,status")
 
 
-def test_bad_flags_are_one_clear_error():
-    from types import SimpleNamespace
+def sitl_args(*flags):
+    """``vantage eval --mode sitl FLAGS`` as its parser reads them."""
+    import argparse
 
+    from vantage import eval_cli
+
+    parser = argparse.ArgumentParser()
+    eval_cli.setup(parser)
+    return parser.parse_args(["--mode", "sitl", *flags])
+
+
+def test_bad_flags_are_one_clear_error():
     from vantage_shared.configfile import ConfigError
 
-    args = SimpleNamespace(episodes=2, seed=0, models="models", workers=0, backend="local",
-                           speed_factor=4.0, spawns_per_job=5, camera_fps=10.0,
-                           world_seed=None, threshold=None, ray_address=None, wind=None,
-                           turbulence=None, policies=None, detector="ssd-vgg",
-                           checkpoint=None)
     with pytest.raises(ConfigError, match="workers"):
-        ev.config_from_args(args)
-    args.workers, args.wind = 1, [0.0, 99.0, 0.0]
-    with pytest.raises(ConfigError):
-        ev.config_from_args(args)
-    args.wind, args.seed = None, -1  # a seed numpy cannot take, named before anything runs
+        ev.config_from_args(sitl_args("--workers", "0"))
+    with pytest.raises(ConfigError, match="wind_ned_m_s"):
+        ev.config_from_args(sitl_args("--wind", "0", "99", "0"))
+    # a seed numpy cannot take, named before anything runs
     with pytest.raises(ConfigError, match="seed: Input should be greater than or equal to 0"):
-        ev.config_from_args(args)
-    args.seed, args.detector = 0, "hog-person"  # the models folder's file is ssd-vgg's only
-    assert ev.config_from_args(args).detector_file() is None
+        ev.config_from_args(sitl_args("--seed", "-1"))
+    # the models folder's file is ssd-vgg's only
+    assert ev.config_from_args(sitl_args("--detector", "hog-person")).detector_file() is None
+
+
+def test_flags_reach_the_config():
+    cfg = ev.config_from_args(sitl_args(
+        "--world-seed", "7", "8", "--threshold", "0.8", "--wind", "1", "2", "0",
+        "--turbulence", "light", "--address", "ray://head:10001", "--workers", "3",
+        "--models", "elsewhere"))
+    assert cfg.seeds == (7, 8) and cfg.p_thres == 0.8 and cfg.wind_ned_m_s == (1.0, 2.0, 0.0)
+    assert (cfg.turbulence, cfg.ray_address, cfg.workers) == ("light", "ray://head:10001", 3)
+    assert cfg.detector_file() == "elsewhere/ssd_vgg.pt"
+    plain = ev.config_from_args(sitl_args())  # flags not given: the config's defaults
+    assert (plain.seeds, plain.p_thres, plain.turbulence) == ((200, 201, 202, 203, 204), 0.9,
+                                                              "none")
+    assert plain.detector_file() == "models/ssd_vgg.pt"
 
 
 def test_a_chosen_detector_rides_in_the_job_and_its_files_in_the_key(tmp_path):

@@ -38,7 +38,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import yaml
@@ -48,6 +48,7 @@ from companion.model_files import DETECTOR_FILE, NAV_FILES
 from perception import PAPER_POLICIES
 from perception.evaluation.episodes import Episode, summarize
 from perception.evaluation.eval_teleport import (
+    EVAL_FLAGS,
     PAPER_TABLE_I,
     TeleportEvalConfig,
     build_policy,
@@ -59,6 +60,7 @@ from perception.evaluation.eval_teleport import (
 )
 from vantage.procs import detector_flags, json_lines, start_companion, start_sim, stop
 from vantage_shared.artifacts import write_text_atomic
+from vantage_shared.config_cli import Cli, ConfigFlags
 
 #: the flown policies; ``proposed_multi`` is the proposed network repeated
 #: (``multi_rounds`` rounds) until the threshold or the round budget
@@ -70,19 +72,27 @@ class SitlEvalConfig(TeleportEvalConfig):
                                        "classification": "models/nav_classification.pt",
                                        "proposed": "models/nav_proposed.pt"}
     models: str = "models"
-    speed_factor: float = Field(8.0, ge=0, description="sim time per wall time; 0: max")
-    #: the companion detects at the stops only; each frame rendered costs sim speed
-    camera_fps: float = Field(2.0, gt=0, le=60, description="camera rate in flight")
+    speed_factor: float = Field(8.0, ge=0, description="sim time per wall time (0: as fast "
+                                                       "as the machine allows)")
+    camera_fps: float = Field(2.0, gt=0, le=60, description=(
+        "camera rate in flight, frames per sim second: the companion detects at the stops "
+        "only, and each frame rendered costs sim speed"))
     transit_alt_m: float = Field(10.0, gt=0, description="above the tallest obstacle")
     speed_m_s: float = Field(4.0, gt=0.1, le=12)
     settle_s: float = Field(1.0, ge=0)
     multi_rounds: int = Field(3, ge=2, le=10)
-    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    turbulence: Literal["none", "light", "moderate", "severe"] = "none"
-    spawns_per_job: int = Field(5, ge=1)
-    workers: int = Field(1, ge=1)
-    backend: Literal["local", "ray"] = "local"
-    ray_address: str | None = None
+    wind_ned_m_s: Annotated[tuple[float, float, float], Cli(flag="--wind",
+                                                             metavar=("N", "E", "D"))] = Field(
+        (0.0, 0.0, 0.0), description="steady wind, m/s NED (where the air blows to)")
+    turbulence: Literal["none", "light", "moderate", "severe"] = Field(
+        "none", description="Dryden turbulence")
+    spawns_per_job: int = Field(5, ge=1, description="spawns of one world flown by one sim "
+                                                     "and companion")
+    workers: int = Field(1, ge=1, description="jobs at once")
+    backend: Literal["local", "ray"] = Field("local", description="local worker threads, or "
+                                                                  "Ray tasks")
+    ray_address: Annotated[str | None, Cli(flag="--address")] = Field(
+        None, description="Ray cluster address (--backend ray; default: a local Ray instance)")
     threads: int = Field(1, ge=1, description="torch threads of each companion")
     job_timeout_s: float = Field(3600.0, gt=0, description="wall seconds per job")
 
@@ -628,29 +638,22 @@ def plot_tracks(result: dict, path: Path, n_spawns: int = 3) -> Path | None:
     return write_figure_png(path, fig)
 
 
-def config_from_args(args) -> SitlEvalConfig:
-    from vantage_shared.configfile import validate_mapping
+#: the flown evaluation's own flags (``vantage eval``'s "flown" group); the
+#: shared ones are :data:`perception.evaluation.eval_teleport.EVAL_FLAGS`
+SITL_FLAGS = ConfigFlags(SitlEvalConfig, overrides=True, only=(
+    "backend", "ray_address", "speed_factor", "camera_fps", "spawns_per_job", "wind_ned_m_s",
+    "turbulence"))
 
-    over: dict = {"episodes": args.episodes, "seed": args.seed, "models": args.models,
-                  "workers": args.workers, "backend": args.backend,
-                  "speed_factor": args.speed_factor, "spawns_per_job": args.spawns_per_job,
-                  "camera_fps": args.camera_fps}
-    if args.world_seed:
-        over["seeds"] = args.world_seed
-    if args.threshold is not None:
-        over["p_thres"] = args.threshold
-    if args.ray_address:
-        over["ray_address"] = args.ray_address
-    if args.wind is not None:
-        over["wind_ned_m_s"] = tuple(args.wind)
-    if args.turbulence is not None:
-        over["turbulence"] = args.turbulence
-    over["detector"] = args.detector
+
+def config_from_args(args) -> SitlEvalConfig:
+    """The config of ``vantage eval --mode sitl``'s arguments."""
+    over: dict = {**EVAL_FLAGS.values(args), "models": args.models, "workers": args.workers,
+                  "detector": args.detector}
     if args.checkpoint is not None:
         over["checkpoint"] = args.checkpoint
     names = args.policies or list(PAPER_POLICIES)
     over["policies"] = {n: None for n in names}
-    return validate_mapping(SitlEvalConfig, over, "command line")
+    return SITL_FLAGS.build(args, **over)
 
 
 def run_cli(args) -> int:

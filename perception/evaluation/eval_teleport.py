@@ -21,6 +21,7 @@ import math
 import sys
 from dataclasses import asdict
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from pydantic import Field
@@ -31,15 +32,19 @@ from perception.evaluation.episodes import Episode, summarize
 from perception.navigation.viewpoints import trajectory
 from perception.training.manifold import viewpoint_pose, visible_box
 from vantage_shared.artifacts import write_figure_png, write_text_atomic
+from vantage_shared.config_cli import Cli, ConfigFlags
 
 log = logging.getLogger(__name__)
 
 
 class TeleportEvalConfig(DetectorChoice):
     world: str = "eval"
-    seeds: tuple[int, ...] = (200, 201, 202, 203, 204)
-    episodes: int = Field(100, ge=1)
-    p_thres: float = Field(0.9, gt=0, le=1)
+    seeds: Annotated[tuple[int, ...], Cli(flag="--world-seed")] = Field(
+        (200, 201, 202, 203, 204), description="evaluation world seeds")
+    episodes: int = Field(100, ge=1, description="episodes per policy")
+    p_thres: Annotated[float, Cli(flag="--threshold")] = Field(
+        0.9, gt=0, le=1, description="p_thres: trigger below it, report the share ending "
+                                     "at/above it")
     altitude_m: float = 6.0
     min_radius_m: float = 4.0
     max_radius_m: float = 60.0
@@ -316,15 +321,19 @@ def plot_success_vs_initial(episodes: dict, path: Path) -> Path:
     return write_figure_png(path, fig)
 
 
+#: the config's fields ``vantage eval`` has a flag for in both modes (the flown
+#: evaluation's config, :class:`vantage.eval_sitl.SitlEvalConfig`, has them too)
+EVAL_FLAGS = ConfigFlags(TeleportEvalConfig, only=("episodes", "seeds", "p_thres", "seed"),
+                         overrides=True)
+
+
 def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
                   policies=POLICIES + ("oracle",)) -> None:
     parser.add_argument("--mode", choices=list(modes), default="teleport",
                         help="teleport: instant viewpoint changes"
                              + ("; sitl: every episode flown by vantage sim + vantage companion"
                                 " over MAVLink" if "sitl" in modes else ""))
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per policy")
-    parser.add_argument("--world-seed", type=int, nargs="+", default=None,
-                        help="evaluation world seeds (default 200..204)")
+    EVAL_FLAGS.add_to(parser)
     parser.add_argument("--policies", nargs="+", default=None, choices=list(policies),
                         help="which policies (default static random classification proposed); "
                              "also approach (fly at the target) and, in teleport, oracle (the "
@@ -337,12 +346,9 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
     parser.add_argument("--detector-file", "--checkpoint", dest="checkpoint", default=None,
                         help="its file: an ssd-vgg checkpoint (default "
                              "MODELS/ssd_vgg.pt) or an onnx adapter YAML; hog-person takes none")
-    parser.add_argument("--threshold", type=float, default=None,
-                        help="p_thres: trigger below it, report the share ending at/above it")
     parser.add_argument("--out", default="out/eval",
                         help="folder for the table, the episodes and the plots (default "
                              "out/eval)")
-    parser.add_argument("--seed", type=int, default=0, help="spawns and random policy")
     parser.add_argument("--json", action="store_true",
                         help="print the table as one JSON object on the last line")
     parser.add_argument("--no-progress", action="store_true",
@@ -352,11 +358,7 @@ def add_arguments(parser: argparse.ArgumentParser, modes=("teleport",),
 def run_cli(args) -> int:
     from vantage_shared.configfile import validate_mapping
 
-    over: dict = {"episodes": args.episodes, "seed": args.seed}
-    if args.world_seed:
-        over["seeds"] = args.world_seed
-    if args.threshold is not None:
-        over["p_thres"] = args.threshold
+    over = EVAL_FLAGS.values(args)
     models = Path(args.models)
     over["detector"] = args.detector
     over["checkpoint"] = args.checkpoint or (str(models / "ssd_vgg.pt")
