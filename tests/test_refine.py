@@ -340,8 +340,8 @@ def _unlike_frames() -> dict[str, np.ndarray]:
     frames["grey"] = np.full((240, 420, 3), 128, dtype=np.uint8)
     frames["black"] = np.zeros((240, 420, 3), dtype=np.uint8)
     # a frame the shipped detector finds nothing in at all (not even a box it
-    # scores 0): the grey one was, until the detector of 21 Dec 13:40; this
-    # green is one of 15 of 300 random flat colours empty for it
+    # scores 0; the grey one is not): this green is one of 15 of 300 random flat
+    # colours empty for it
     frames["green"] = np.full((240, 420, 3), (96, 193, 81), dtype=np.uint8)
     frames["sky over ground"] = np.concatenate(
         [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),

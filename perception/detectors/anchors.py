@@ -60,8 +60,8 @@ def box_iou(boxes1: torch.Tensor, boxes2: torch.Tensor) -> torch.Tensor:
     same order: equal bit for bit, tested), ``Tensor[N, M]`` for xyxy boxes.
     It works on coordinate columns where torchvision builds ``[N, M, 2]``
     corner pairs: for a training image's few boxes against the detector's
-    28,130 anchors, ~1.1 ms against ~4 ms (2 threads), which was most of the
-    time a training step spent matching."""
+    28,130 anchors, ~1.1 ms against ~4 ms (2 threads): with torchvision's, most
+    of a training step's matching time."""
     inter = box_intersection(boxes1, boxes2)
     x1, y1, x2, y2 = boxes2.unbind(1)
     bx1, by1, bx2, by2 = (c[:, None] for c in boxes1.unbind(1))

@@ -35,10 +35,9 @@ reach it.
 :class:`OnnxSSD` runs the same modules (and the second stage, where there is
 one) as one ONNX graph in onnxruntime, which ``ssd-vgg`` does by default on a
 CPU: onnxruntime fuses each convolution with its ReLU and runs them in its own
-blocked layout. In one ``vantage bench detector`` run (2 threads, the
-two-stage detector) it took 30.3 ms a frame (p50) against PyTorch's 52.0, and
-36–40 ms in PyTorch's batches of 8 elsewhere, with the same detections to
-2e-4 px and 1e-4 in score (models/README.md, "onnxruntime").
+blocked layout. On 2 threads it runs the two-stage detector in about 30 ms a
+frame (p50, ``vantage bench detector``) where PyTorch takes about 52, with the
+same detections to 2e-4 px and 1e-4 in score.
 """
 
 from __future__ import annotations

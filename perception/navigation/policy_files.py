@@ -75,7 +75,7 @@ def other_detector(policy, name: str, path: str | Path | None) -> str | None:
     ``path``: it learnt the confidence manifold of a detector made of other
     files (train nav's record of the manifold's detector.json, compared by
     sha256, so a copied or moved file still matches). None where they match or
-    the network has no record (one trained before 21 Dec)."""
+    the network has no record (networks trained before train nav kept one)."""
     from perception.detectors.registry import source_files
 
     learnt = (getattr(policy, "manifold", None) or {}).get("detector_files")

@@ -157,7 +157,7 @@ class TrainImages:
     model's input size (another size is resized, its boxes scaled), and kept in
     memory as uint8 while the cache holds less than ``cache_mb`` (5,600 camera
     frames are 1.7 GB); past that, images are decoded on every visit. Decoding a
-    batch's 16 PNGs took ~100 ms of a ~1 s step (2 threads, 17 Dec).
+    batch's 16 PNGs costs ~100 ms of a ~1 s step on 2 threads.
 
     The cache never takes more than ``MEMORY_SHARE`` of the memory available
     when it is made: asked for more, it holds less and says so, rather than
@@ -321,7 +321,8 @@ def match_anchors(iou: torch.Tensor, topk: int = 1, threshold: float = 0.5,
     positives too where their IoU reaches ``floor``, each going to the box it
     overlaps most. A person 6 px wide and 15 px tall sits between the stride-8
     grid's anchors: on the randomised training set 55 % of persons 12–20 px tall
-    had no anchor at IoU 0.5, so one anchor, the forced one, learnt them."""
+    have no anchor at IoU 0.5, so with ``topk=1`` one anchor, the forced one,
+    learns each of them."""
     vals, best_box = iou.max(dim=0)
     matched = torch.where(vals >= threshold, best_box, torch.full_like(best_box, -1))
     if topk > 1:

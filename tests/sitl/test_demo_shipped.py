@@ -33,7 +33,7 @@ def test_the_demo_mission_with_the_shipped_models(tmp_path):
     # the car was localised from its box and the camera pose, on the car: within half
     # a car's length (cars are 4.0-5.3 m) of its centre; the fixes come from the
     # visible box, so they lean towards the near side, by an amount that depends on
-    # the views the proposals lead to (2.01 m with the networks shipped 16 Dec 15:30)
+    # the views the proposals lead to
     assert math.dist(res["target_ned_m"][:2], CAR_NE_M) < 2.5
     # every viewpoint stayed inside the mission's fence (60 m, 9-30 m up)
     rows = (out / "run" / "trajectory.csv").read_text().splitlines()

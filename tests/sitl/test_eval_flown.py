@@ -70,11 +70,10 @@ def test_ray_backend_flies_a_job_of_two_episodes_on_a_local_instance(tmp_path):
     cfg = ev.SitlEvalConfig(backend="ray", workers=1, spawns_per_job=1,
                             models=str(REPO / "models"))
     # eval world 200, target 11, from east by north (81 deg), 24 m: clear of trees
-    # (see flight_plans), and below 0.9 for the shipped detector of 21 Dec 13:40
-    # (teleport, 6 m up: 0.53, its neighbours 0.05 rad and 1 m away 0.71-0.85), so
-    # that the companion triggers. The view used until then (target 0, 6.13 rad,
-    # 23 m; 0.38 for the first stage before box voting, 0.889 for the detector of
-    # 20 Dec) is sure for this one: both jobs ended not_triggered.
+    # (see flight_plans), and below 0.9 for the shipped detector (teleport, 6 m up:
+    # 0.53, its neighbours 0.05 rad and 1 m away 0.71-0.85), so that the companion
+    # triggers. A view the detector is sure of (target 0 at 6.13 rad, 23 m) would
+    # end both jobs not_triggered.
     spawn_list = [{"world_seed": 200, "target": 11, "angle_rad": 1.4158, "radius_m": 24.29,
                    "initial": 0.53}]
     plans = ev.flight_plans(cfg, spawn_list)

@@ -15,10 +15,10 @@ streamer sends at its own 25 Hz and logs which generation each setpoint carried.
 * the companion process's peak RSS.
 
 The detector runs on ``vantage companion``'s default threads (all cores but
-one): on the 2-core machine that shares its cores with the sim, 2 threads made
+one): on a 2-core machine that shares its cores with the sim, 2 threads make
 every detection ~10× slower (1.7 Hz, p95 660 ms) than 1 thread (13.4 Hz, p95
-113 ms), measured on 16 Dec. Until 16 Dec this bench waited for each setpoint
-before taking the next frame, which capped its detector rate below the daemon's.
+113 ms). The bench takes the next frame without waiting for the setpoint, as
+the daemon does, so its detector rate is the daemon's.
 """
 
 from __future__ import annotations
