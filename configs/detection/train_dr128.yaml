@@ -1,16 +1,10 @@
-# The shipped recipe's 7,000 training steps on four times the worlds of
-# train_dr32.yaml at half the images each: 22,400 train images of 128 train_dr
-# worlds (seeds 0-99 and 114-141, skipping 100-113, which are the val split's
-# and valworlds_dr.yaml's), 175 images each, + the same 600 val images (worlds
-# 100-101). Thirty-two worlds rather than sixteen narrowed the persons' gap
-# between training and unseen worlds from 0.12 to 0.07 (mAP@0.5 within 30 m,
-# 18 Dec); this asks how far more worlds go (5 epochs rather than 10). The
-# shipped detector's dataset since 18 Dec ~19:00: level on the val split
-# (0.860 within 30 m, 0.864 before), 0.832 on the evaluation worlds (0.800),
-# persons 0.830 on training worlds against 0.824 on twelve unseen ones: the
-# gap gone (models/README.md, "A hundred and twenty-eight worlds"). With box
-# voting after NMS (since 20 Dec): 0.870 on the val split, 0.840 on the
-# evaluation worlds (models/README.md, "Box voting").
+# The shipped detector's dataset (`make models`): the recipe's 7,000 training
+# steps on four times the worlds of train_dr32.yaml at half the images each:
+# 22,400 train images of 128 train_dr worlds (seeds 0-99 and 114-141, skipping
+# 100-113, which are the val split's and valworlds_dr.yaml's), 175 images each,
+# + the same 600 val images (worlds 100-101). More worlds close the persons' gap
+# between the training worlds and unseen ones (mAP@0.5 within 30 m; the
+# detector's figures are in models/README.md).
 #   vantage data detection --config configs/detection/train_dr128.yaml --out data/detection_dr128 --workers 2
 world: train_dr
 train_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,

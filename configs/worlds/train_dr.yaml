@@ -1,5 +1,5 @@
 # train.yaml with more appearance randomised (the shipped detector's training
-# worlds since 17 Dec, configs/detection/train_dr.yaml): each seed draws its
+# worlds, configs/detection/train_dr128.yaml): each seed draws its
 # ground's base material and whether its cars stand in car-park rows or
 # scattered; thirteen car paints (none of eval.yaml's) with wider jitter, eight
 # ground patches of four materials, the sun from any side and lower. The car,

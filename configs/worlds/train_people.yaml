@@ -1,8 +1,9 @@
 # train_dr.yaml with more persons, a third of them beside a car, and more clutter
-# (tried 18 Dec for issue 5's persons: configs/detection/train_people.yaml). The
-# shipped detector missed near persons standing against a car and took signboards
-# for persons; in train_dr few persons stand by a car (35 of 1,006 on every third
-# training image overlap one), since persons are placed clear of the cars.
+# (an experiment for issue 5's persons: configs/detection/train_people.yaml). A
+# detector trained on train_dr worlds misses near persons standing against a car
+# and takes signboards for persons; in train_dr few persons stand by a car (35 of
+# 1,006 on every third training image overlap one), since persons are placed
+# clear of the cars.
 name: train_people
 extent_m: 100
 spawn_radius_m: 45

@@ -2,17 +2,15 @@
 # E 2.0. Take off, go 20 m from it (N 1.86, E -6.50, 14 m up, on its
 # south-south-west side), look at it, and perceive it actively with the
 # shipped navigation network; then fly home at 10 m and land there (where the
-# perception ends may be above a tree: on 18 Dec 15:33 the landing there met
-# one).
-# The start was chosen on 20 Dec with the teleport evaluation's machinery for
-# the two-stage detector shipped then (models/ssd_vgg.pt with its refiner):
-# eval world 0's cars within 42 m of home, bearings every 15 degrees, radii
-# 14-34 m, 10 and 14 m up, initial confidence 0.15-0.75, then this car's
-# neighbourhood every 5 degrees and 2 m. Here (bearing 205 degrees, 20 m)
-# it reads 0.65 and the proposal rendered reaches 1.00; its neighbours read
-# 0.80 (18 m), 0.33 (22 m), 0.64 (200 deg) and 0.89 (210 deg), all below 0.9.
-# That detector reads the car the demo used before (N 2.8, E 31.6, chosen for
-# the first stage alone) >= 0.9 from 312 of the 324 views at 10 m, 14-30 m.
+# perception ends may be above a tree, which a landing there could meet).
+# The start was chosen with the teleport evaluation's machinery for the
+# two-stage detector (models/ssd_vgg.pt with its refiner), among eval world 0's
+# cars within 42 m of home, bearings every 15 degrees, radii 14-34 m, 10 and
+# 14 m up, initial confidence 0.15-0.75, then this car's neighbourhood every
+# 5 degrees and 2 m: a view where the detector is unsure and so are its
+# neighbours, so that the demo triggers. Here (bearing 205 degrees, 20 m) it
+# read 0.65 and the proposal rendered reached 1.00; its neighbours read 0.80
+# (18 m), 0.33 (22 m), 0.64 (200 deg) and 0.89 (210 deg), all below 0.9.
 # target_ne_m: the car is a detection whose box contains where N 20.0, E 2.0
 # projects (not a better-scoring false positive elsewhere in the frame).
 # The fence floor (9 m) keeps every leg above the tallest obstacle (8.5 m).
