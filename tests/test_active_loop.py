@@ -47,7 +47,11 @@ class KinematicVehicle:
         self.tm.vel_ned_m_s = (0.0, 0.0, 0.0) if move < self.speed * dt_s else \
             tuple(float(x) for x in gap / dist * self.speed)
         self.tm.time_us += round(dt_s * 1e6)
-        self.tm.energy_consumed_j += 100.0 * dt_s
+        self.spend(dt_s)
+
+    def spend(self, dt_s: float) -> None:
+        if self.tm.energy_consumed_j is not None:  # None: no BATTERY_STATUS energy
+            self.tm.energy_consumed_j += 100.0 * dt_s
 
     def goto(self, pos, look_at_ned_m=None):
         self.gotos.append(tuple(pos))
@@ -86,7 +90,7 @@ class Video:
         v = self.vehicle
         wait_us = max(0, after_us + 33_333 - v.tm.time_us)  # the next frame, 30 Hz
         v.tm.time_us += wait_us
-        v.tm.energy_consumed_j += 100.0 * wait_us / 1e6
+        v.spend(wait_us / 1e6)
         self.frame_id += 1
         pose = CameraPose.look_at(v.tm.pos_ned_m, CAR_NED)
         frame = Frame(self.frame_id, v.tm.time_us, pose, INTR, np.zeros((240, 420, 3), np.uint8))
@@ -248,3 +252,142 @@ def test_a_leg_that_never_arrives_times_out():
     veh = KinematicVehicle(speed_m_s=0.01)
     with pytest.raises(LinkTimeout, match="arrival at a1"):
         run(east_is_better, Fixed(-math.pi / 2, -6.0), vehicle=veh, leg_timeout_s=3.0)
+
+
+@pytest.mark.parametrize("bad", [dict(p_thres=0.0), dict(p_thres=1.01), dict(initial_frames=0),
+                                 dict(max_rounds=0), dict(n_intermediate=-1)])
+def test_a_config_out_of_range_is_refused(bad):
+    with pytest.raises(ValueError):
+        ActiveConfig(**bad)
+
+
+def test_the_edges_of_the_config_ranges_are_accepted():
+    ActiveConfig(p_thres=1.0, initial_frames=1, max_rounds=1, n_intermediate=0)
+
+
+def test_a_view_exactly_at_p_thres_counts_as_confident():
+    res, veh, _ = run(lambda b, r: 0.9, Fixed(-1.0, -5.0))
+    assert res.outcome == "already_confident" and len(res.views) == 1 and veh.gotos == []
+
+
+def test_a_view_only_as_good_as_the_best_does_not_replace_it():
+    res, veh, _ = run(lambda b, r: 0.5, Fixed(-math.pi / 2, -6.0))
+    assert len(veh.gotos) == 5
+    assert res.best is res.initial and res.outcome == "not_improved"
+
+
+def test_the_rounds_stop_at_the_first_view_at_p_thres():
+    # 0.9 exactly at the end of the first round: no second round
+    ends = iter([0.5, 0.5, 0.5, 0.6, 0.9])
+
+    def field(bearing_deg, range_m):
+        return next(ends, 0.95)
+
+    res, veh, _ = run(field, Fixed(-0.6, 0.0), max_rounds=3, n_intermediate=1, initial_frames=3)
+    assert len(res.proposals) == 1 and res.best.confidence == 0.9
+
+
+class ImageSeeingPolicy(Fixed):
+    """Records the frame id each proposal was made from (written into the image)."""
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.frames = []
+
+    def propose(self, image):
+        self.frames.append(int(image[0, 0, 0]))
+        return super().propose(image)
+
+
+class NumberedVideo(Video):
+    def wait_frame(self, after_us, timeout_s):
+        pf = super().wait_frame(after_us, timeout_s)
+        pf.frame.image[0, 0, 0] = self.frame_id % 256
+        return pf
+
+
+def test_each_round_proposes_from_the_view_the_last_one_ended_at():
+    veh = KinematicVehicle()
+    policy = ImageSeeingPolicy(-0.35, 0.0)
+    ap = ActivePerception(veh, NumberedVideo(veh), FieldDetector(veh, lambda b, r: 0.3), policy,
+                          ActiveConfig(settle_s=0.2, max_rounds=2, n_intermediate=1))
+    res = ap.run()
+    initial_best = res.views[0]
+    first_end = next(v for v in res.views if v.name == "end")
+    assert policy.frames == [initial_best.frame_id % 256, first_end.frame_id % 256]
+
+
+def test_the_budgets_end_the_run_at_the_first_point_past_them():
+    res, veh, _ = run(east_is_better, Fixed(-math.pi / 2, -6.0), budget_s=4.0)
+    t0 = res.views[0].time_us - 1  # the run began before its first frame
+    elapsed = [(v.time_us - t0) / 1e6 for v in res.views]
+    assert elapsed[-1] > 4.0 and all(t <= 4.0 + 0.2 for t in elapsed[:-1])
+    assert len(res.views) >= 2
+
+
+def test_the_energy_budget_ends_the_run():
+    res, veh, _ = run(east_is_better, Fixed(-math.pi / 2, -6.0), budget_j=300.0)
+    assert "energy budget 300 J spent" in res.message and len(veh.gotos) < 5
+    assert res.energy_j > 300.0
+
+
+def test_without_battery_energy_the_budget_is_unchecked_and_said_once(caplog):
+    veh = KinematicVehicle()
+    veh.tm.energy_consumed_j = None
+    with caplog.at_level("WARNING", logger="companion.active"):
+        res, _, _ = run(east_is_better, Fixed(-math.pi / 2, -6.0), vehicle=veh, budget_j=1.0)
+    assert res.energy_j is None and len(veh.gotos) == 5 and not res.message
+    assert sum("energy budget not checked" in r.message for r in caplog.records) == 1
+
+
+def test_a_hinted_target_not_in_view_is_not_seen():
+    res, veh, _ = run(lambda b, r: None, Fixed(-1.0, -5.0), target_hint_ned_m=CAR_NED)
+    assert res.outcome == "target_not_seen" and veh.gotos == []
+
+
+def _frame_at(eye, look_at=CAR_NED):
+    pose = CameraPose.look_at(eye, look_at)
+    return PosedFrame(Frame(1, 0, pose, INTR, np.zeros((240, 420, 3), np.uint8)), eye, 0.0, 0.0)
+
+
+def test_a_hint_behind_the_camera_selects_nothing():
+    ap = ActivePerception(None, None, None, None,
+                          ActiveConfig(target_hint_ned_m=(-30.0, 0.0, -0.75)))
+    pf = _frame_at(START_NED)  # looking north at the car; the hint is behind
+    full = Detection("car", 0.8, (0.0, 0.0, 419.0, 239.0))
+    assert ap.select(pf, [full]) == (0.0, None)
+
+
+def test_the_track_margin_is_inclusive():
+    ap = ActivePerception(None, None, None, None,
+                          ActiveConfig(target_hint_ned_m=CAR_NED, track_margin_px=10.0))
+    pf = _frame_at(START_NED)
+    (u, v), = project(np.asarray([CAR_NED]), pf.frame.pose, INTR)[0]
+    left = Detection("car", 0.7, (u + 10.0, v - 5, u + 40.0, v + 5))  # edge 10 px right
+    assert ap.select(pf, [left]) == (0.7, left.box_xyxy)
+    below = Detection("car", 0.7, (u - 5, v + 10.0, u + 5, v + 30.0))  # edge 10 px below
+    assert ap.select(pf, [below]) == (0.7, below.box_xyxy)
+    too_far = Detection("car", 0.7, (u + 10.5, v - 5, u + 40.0, v + 5))
+    assert ap.select(pf, [too_far]) == (0.0, None)
+
+
+def test_the_size_prior_follows_the_label():
+    assert ActivePerception(None, None, None, None, ActiveConfig(label="person")).height_m == 1.75
+    assert ActivePerception(None, None, None, None, ActiveConfig(label="kite")).height_m == 1.5
+
+
+def test_a_result_without_views_reads_zero_and_its_summary_rounds():
+    from companion.active import ActiveResult, View
+
+    empty = ActiveResult("car", "override", None, None)
+    assert empty.initial_confidence == 0.0 and empty.final_confidence == 0.0
+    assert empty.summary()["best_view"] is None
+    view = View("a1", 0.123456, None, (1.23456, 2.0, -3.0), 0.0, 5, 1)
+    res = ActiveResult("car", "improved", view, view, views=[view],
+                       proposals=[(0.123456, -4.5678)], target_ned_m=(20.004, 1.0, -0.756),
+                       distance_m=12.345, sim_time_s=6.789, energy_j=99.96)
+    s = res.summary()
+    assert s["initial_confidence"] == 0.1235 and s["final_confidence"] == 0.1235
+    assert s["best_pos_ned_m"] == [1.23, 2.0, -3.0] and s["target_ned_m"] == [20.0, 1.0, -0.76]
+    assert s["proposals"] == [[0.123, -4.57]]
+    assert (s["distance_m"], s["sim_time_s"], s["energy_j"]) == (12.3, 6.8, 100.0)
