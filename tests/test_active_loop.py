@@ -266,8 +266,9 @@ def test_the_edges_of_the_config_ranges_are_accepted():
 
 
 def test_a_view_exactly_at_p_thres_counts_as_confident():
-    res, veh, _ = run(lambda b, r: 0.9, Fixed(-1.0, -5.0))
+    res, veh, events = run(lambda b, r: 0.9, Fixed(-1.0, -5.0))
     assert res.outcome == "already_confident" and len(res.views) == 1 and veh.gotos == []
+    assert [k for k, _ in events].count("detect") == 1  # Phase 1 stopped at its first frame
 
 
 def test_a_view_only_as_good_as_the_best_does_not_replace_it():
