@@ -296,3 +296,69 @@ def test_step_observers_run_every_tick_at_a_fixed_sim_rate():
     finally:
         s.close()
     assert len(seen) == 50 and all(b - a == 10_000 for a, b in zip(seen, seen[1:], strict=False))
+
+
+# NAV_DLL_ACT (PX4): 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm
+@pytest.mark.parametrize("act, mode", [(1, FlightMode.HOLD), (2, FlightMode.RTL),
+                                       (3, FlightMode.LAND), (5, None), (6, None)])
+def test_every_data_link_loss_action(act, mode):
+    sim, cmd = flying(3.0)
+    cmd.params.set("NAV_DLL_ACT", act)
+    cmd.params.set("COM_DL_LOSS_T", 5)
+    cmd.params.set("RTL_RETURN_ALT", 5.0)
+    cmd.link_heartbeat()
+    run(sim, cmd, 5.3)
+    said = texts(cmd)
+    assert "Failsafe activated: data link lost" in said
+    if mode is None:  # terminate / disarm: the motors stop in the air
+        assert not cmd.armed
+        assert any(("flight termination" if act == 5 else "failsafe (data link lost)") in t
+                   for t in said)
+    else:
+        assert cmd.armed and cmd.mode == mode
+
+
+# GF_ACTION (PX4): 1 Warning, 2 Hold, 3 Return, 4 Terminate, 5 Land
+@pytest.mark.parametrize("action, mode", [(1, "warn only"), (2, FlightMode.HOLD),
+                                          (3, FlightMode.RTL), (4, None), (5, FlightMode.LAND)])
+def test_every_geofence_action_on_a_height_breach(action, mode):
+    sim, cmd = flying(4.0)
+    cmd.params.set("GF_MAX_VER_DIST", 6.0)
+    cmd.params.set("GF_ACTION", action)
+    cmd.params.set("RTL_RETURN_ALT", 5.0)
+    assert cmd.reposition((0.0, 0.0, -8.0)).ok
+    run(sim, cmd, 4.0)
+    said = texts(cmd)
+    assert "Geofence violated: max altitude" in said
+    if mode is None:
+        assert not cmd.armed
+    elif mode == "warn only":  # the vehicle flies on to its goal, holding there
+        assert cmd.armed and cmd.mode == FlightMode.HOLD and sim.state().pos_ned_m[2] < -7.0
+    else:
+        assert cmd.armed and cmd.mode == mode
+
+
+def test_the_geofence_edge_is_inside():
+    from types import SimpleNamespace as At
+
+    sim, cmd = make()
+    cmd.params.set("GF_MAX_VER_DIST", 5.0)
+    cmd.params.set("GF_MAX_HOR_DIST", 30.0)
+    assert cmd._fence_violation(At(pos_ned_m=(0.0, 0.0, -5.0))) is None
+    assert cmd._fence_violation(At(pos_ned_m=(0.0, 0.0, -5.01))) == "max altitude"
+    assert cmd._fence_violation(At(pos_ned_m=(18.0, 24.0, -1.0))) is None
+    assert cmd._fence_violation(At(pos_ned_m=(18.0, 24.1, -1.0))) == "max distance from home"
+    cmd.params.set("GF_MAX_VER_DIST", 0.0)  # 0: off
+    assert cmd._fence_violation(At(pos_ned_m=(0.0, 0.0, -500.0))) is None
+
+
+def test_battery_remaining_and_voltage_follow_the_energy_drawn():
+    sim, cmd = make()
+    cmd.params.set("BAT1_CAPACITY", 5000.0)
+    capacity_j = 5.0 * 3600.0 * 11.1
+    assert cmd.battery_remaining == 1.0 and cmd.battery_voltage_v == pytest.approx(12.6)
+    sim.energy_j = capacity_j / 4
+    assert cmd.battery_remaining == pytest.approx(0.75)
+    assert cmd.battery_voltage_v == pytest.approx(10.5 + 2.1 * 0.75)
+    sim.energy_j = capacity_j * 2
+    assert cmd.battery_remaining == 0.0 and cmd.battery_voltage_v == pytest.approx(10.5)
