@@ -3,15 +3,16 @@
 For each target module, every mutation point is found in its syntax tree (a
 comparison flipped, an arithmetic or boolean operator swapped, a ``not``
 dropped, a numeric constant nudged, a ``True``/``False`` inverted); each mutant
-is written over the module, the tests that cover it run (``pytest -x``), and
-the module is put back. A mutant the tests fail on (or time out on) is
+is written over the module in a scratch copy of the repository (never in the
+checkout itself), the tests that cover it run there (``pytest -x``), and the
+module is put back. A mutant the tests fail on (or time out on) is
 *killed*; one they pass is a *survivor*: a behaviour no assert checks.
 
     python tools/mutation_check.py                      # the default targets
     python tools/mutation_check.py --max-per-file 40 --out out/mutation.json
     python tools/mutation_check.py --target companion/active.py:tests/test_companion_active_unit.py
 
-The module is always restored (also on Ctrl-C); the report is written
+The scratch copy is removed at the end (also on Ctrl-C); the report is written
 atomically. Runs are sequential: each mutant gets the whole machine.
 """
 
@@ -23,6 +24,7 @@ import copy
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -121,8 +123,8 @@ class _Apply(ast.NodeTransformer):
         return node
 
 
-def mutants_of(path: str) -> tuple[ast.AST, list[Mutant]]:
-    tree = ast.parse((REPO / path).read_text(), filename=path)
+def mutants_of(path: str, root: Path = REPO) -> tuple[ast.AST, list[Mutant]]:
+    tree = ast.parse((root / path).read_text(), filename=path)
     return tree, [Mutant(path, i, getattr(n, "lineno", 0), what)
                   for i, (n, what, _) in enumerate(_points(tree))]
 
@@ -135,13 +137,19 @@ def mutated_source(tree: ast.AST, index: int) -> str:
     return ast.unparse(new) + "\n"
 
 
-def _pytest(tests: list[str], timeout_s: float) -> tuple[str, float]:
-    """``("pass" | "fail" | "timeout", seconds)`` of the tests against the tree as it is."""
+#: what the scratch copy leaves out: history, environments, data, outputs, caches
+_NOT_COPIED = shutil.ignore_patterns(".git", ".venv", "data", "out", "__pycache__", "*.pyc",
+                                     ".pytest_cache", ".ruff_cache", ".import_linter_cache",
+                                     ".grimp_cache", "*.state.pt")
+
+
+def _pytest(root: Path, tests: list[str], timeout_s: float) -> tuple[str, float]:
+    """``("pass" | "fail" | "timeout", seconds)`` of the tests against the tree at ``root``."""
     t0 = time.monotonic()
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONPATH": str(root)}
     proc = subprocess.Popen([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-                             "-p", "no:randomly", *tests], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True,
-                            env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+                             *tests], cwd=root, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True, env=env)
     try:
         rc = proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
@@ -155,42 +163,52 @@ def check(targets: dict[str, list[str]], max_per_file: int | None, seed: int,
           progress=print) -> dict:
     rng = random.Random(seed)
     report = {"seed": seed, "max_per_file": max_per_file, "files": {}}
-    for path, tests in targets.items():
-        missing = [t for t in tests if not (REPO / t).exists()]
-        if missing:
-            raise SystemExit(f"mutation_check: {path}: no test file {', '.join(missing)}")
-        original = (REPO / path).read_text()
-        status, base_s = _pytest(tests, 600)
-        if status != "pass":
-            raise SystemExit(f"mutation_check: {path}: its tests fail before any mutation "
-                             f"({status}): {' '.join(tests)}")
-        tree, all_mutants = mutants_of(path)
-        chosen = all_mutants
-        if max_per_file is not None and len(all_mutants) > max_per_file:
-            chosen = sorted(rng.sample(all_mutants, max_per_file), key=lambda m: m.index)
-        survivors, killed = [], 0
-        try:
-            for n, m in enumerate(chosen, 1):
-                (REPO / path).write_text(mutated_source(tree, m.index))
-                status, _ = _pytest(tests, max(30.0, 4 * base_s))
-                if status == "pass":
-                    survivors.append(asdict(m))
-                else:
-                    killed += 1
-                progress(f"{path} {n}/{len(chosen)} line {m.line} {m.what}: "
-                         f"{'SURVIVED' if status == 'pass' else status}")
-        finally:
-            (REPO / path).write_text(original)
-        report["files"][path] = {
-            "tests": tests, "points": len(all_mutants), "run": len(chosen), "killed": killed,
-            "survived": len(survivors),
-            "survival_rate": round(len(survivors) / len(chosen), 3) if chosen else None,
-            "survivors": survivors, "tests_s": round(base_s, 1)}
+    with tempfile.TemporaryDirectory(prefix="vantage-mutants-") as scratch:
+        root = Path(scratch) / "repo"
+        shutil.copytree(REPO, root, ignore=_NOT_COPIED)
+        for path, tests in targets.items():
+            report["files"][path] = _check_file(root, path, tests, max_per_file, rng, progress)
     run = sum(f["run"] for f in report["files"].values())
     survived = sum(f["survived"] for f in report["files"].values())
     report["total"] = {"run": run, "survived": survived,
                        "survival_rate": round(survived / run, 3) if run else None}
     return report
+
+
+def _check_file(root: Path, path: str, tests: list[str], max_per_file: int | None,
+                rng: random.Random, progress) -> dict:
+    """Every (or ``max_per_file`` drawn) mutant of ``path`` against ``tests``, in
+    the scratch copy at ``root``; the module is put back after the last one."""
+    missing = [t for t in tests if not (root / t).exists()]
+    if missing:
+        raise SystemExit(f"mutation_check: {path}: no test file {', '.join(missing)}")
+    original = (root / path).read_text()
+    status, base_s = _pytest(root, tests, 600)
+    if status != "pass":
+        raise SystemExit(f"mutation_check: {path}: its tests fail before any mutation "
+                         f"({status}): {' '.join(tests)}")
+    tree, all_mutants = mutants_of(path, root)
+    chosen = all_mutants
+    if max_per_file is not None and len(all_mutants) > max_per_file:
+        chosen = sorted(rng.sample(all_mutants, max_per_file), key=lambda m: m.index)
+    survivors, killed = [], 0
+    try:
+        for n, m in enumerate(chosen, 1):
+            (root / path).write_text(mutated_source(tree, m.index))
+            status, _ = _pytest(root, tests, max(30.0, 4 * base_s))
+            if status == "pass":
+                survivors.append(asdict(m))
+            else:
+                killed += 1
+            progress(f"{path} {n}/{len(chosen)} line {m.line} {m.what}: "
+                     f"{'SURVIVED' if status == 'pass' else status}")
+    finally:
+        (root / path).write_text(original)
+    return {
+        "tests": tests, "points": len(all_mutants), "run": len(chosen), "killed": killed,
+        "survived": len(survivors),
+        "survival_rate": round(len(survivors) / len(chosen), 3) if chosen else None,
+        "survivors": survivors, "tests_s": round(base_s, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
