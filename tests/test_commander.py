@@ -23,6 +23,15 @@ def run(sim, cmd, seconds, each=None):
         sim.step(5)
 
 
+def run_while(sim, cmd, cond, sim_s: float, what: str, step_s: float = 0.01) -> None:
+    """Run while ``cond()`` holds, at most ``sim_s`` of sim time (then fail saying
+    what it waited for)."""
+    end_s = sim.time_s + sim_s
+    while cond():
+        assert sim.time_s < end_s, f"{what}: still not after {sim_s} s of sim time"
+        run(sim, cmd, step_s)
+
+
 def texts(cmd):
     out = [t for _, t in cmd.messages]
     cmd.messages.clear()
@@ -107,14 +116,12 @@ def test_offboard_loss_holds_after_com_of_loss_t_then_does_com_obl_rc_act():
     run(sim, cmd, 0.5, lambda: cmd.offboard_setpoint(sp))
     t_last = cmd.offboard.last_us
     texts(cmd)
-    while cmd.mode == FlightMode.OFFBOARD:
-        run(sim, cmd, 0.01)
+    run_while(sim, cmd, lambda: cmd.mode == FlightMode.OFFBOARD, 5.0, "offboard loss")
     assert cmd.mode == FlightMode.HOLD
     assert 0.5 <= (sim.time_us - t_last) * 1e-6 <= 0.52  # COM_OF_LOSS_T in sim time
     assert any("offboard control lost" in t for t in texts(cmd))
     t_hold = sim.time_us
-    while cmd.mode == FlightMode.HOLD:
-        run(sim, cmd, 0.01)
+    run_while(sim, cmd, lambda: cmd.mode == FlightMode.HOLD, 30.0, "COM_OBL_RC_ACT after Hold")
     assert cmd.mode == FlightMode.LAND
     assert (sim.time_us - t_hold) * 1e-6 == pytest.approx(cmd.params["COM_FAIL_ACT_T"], abs=0.02)
 
@@ -138,11 +145,9 @@ def test_auto_disarm_preflight_and_after_landing():
 
     sim, cmd = flying(3.0)
     assert cmd.land().ok
-    while not cmd.landed:
-        run(sim, cmd, 0.05)
+    run_while(sim, cmd, lambda: not cmd.landed, 30.0, "landing", 0.05)
     landed_at = sim.time_s
-    while cmd.armed:
-        run(sim, cmd, 0.05)
+    run_while(sim, cmd, lambda: cmd.armed, 10.0, "auto-disarm after landing", 0.05)
     assert sim.time_s - landed_at == pytest.approx(2.0, abs=0.06)  # COM_DISARM_LAND
 
 

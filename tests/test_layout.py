@@ -97,6 +97,7 @@ print(count)
 """
 
 
+@pytest.mark.timeout(600)  # its subprocess limit: 300 s
 def test_the_onboard_code_imports_without_the_simulator():
     r = subprocess.run([sys.executable, "-c", _IMPORT_ALL_WITHOUT_SIMULATOR, *ONBOARD],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
