@@ -126,6 +126,14 @@ class Link:
     def mav(self):
         return self.conn.mav
 
+    @property
+    def udp_port(self) -> int | None:
+        """The local UDP port of a ``udpin:``/``udpout:`` link (for ``udpin:HOST:0``,
+        the one the OS chose); None for other kinds of connection."""
+        if not isinstance(self.conn, mavutil.mavudp):
+            return None
+        return self.conn.port.getsockname()[1]
+
     def start(self) -> Link:
         for name, target in (("rx", self._rx_loop), ("heartbeat", self._hb_loop)):
             t = threading.Thread(target=target, name=f"companion-link-{name}", daemon=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vantage_shared.net import free_udp_port
+from vantage_shared.net import local_port
 
 
 class Harness:
@@ -17,17 +17,21 @@ class Harness:
 
         from flightsim.sitl import Sitl, SitlOptions
 
-        self.api_target = free_udp_port()
-        opts = dict(speed_factor=0, api_port=free_udp_port(), gcs_port=free_udp_port(),
-                    api_target=self.api_target, gcs_target=0)
+        # the client's socket first, on a port the OS picks; the vehicle sends to it
+        self.client = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                                 source_component=190, dialect="common")
+        self.api_target = local_port(self.client)
+        opts = dict(speed_factor=0, api_port=0, gcs_port=0, api_target=self.api_target,
+                    gcs_target=0)
         opts.update(options)
-        self.sitl = Sitl(SitlOptions(**opts))
+        try:
+            self.sitl = Sitl(SitlOptions(**opts))
+        except BaseException:
+            self.client.close()
+            raise
         self.sim = self.sitl.sim
         self.commander = self.sitl.commander
         self.endpoint = self.sitl.endpoint
-        self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.api_target}",
-                                                 source_system=255, source_component=190,
-                                                 dialect="common")
         self.mav = self.client.mav
         self.received: list = []
         self.keep = False

@@ -3,6 +3,7 @@ pymavlink client on free UDP ports. Sim time is stepped by the test."""
 
 import math
 import random
+import socket
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -171,13 +172,14 @@ def test_params_list_read_set_round_trip_incl_int32_bytewise(harness):
 
 def _upload(h, items, mission_type=0):
     h.mav.mission_count_send(1, 1, len(items), mission_type)
-    while True:
+    for _ in range(2 * len(items) + 1):  # a request per item (a lost one asked again), an ack
         m = h.pump(3.0, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"))
         assert m is not None, "no mission request or ack"
         if m.get_type() == "MISSION_ACK":
             return m
         it = items[m.seq]
         h.mav.mission_item_int_send(1, 1, m.seq, *it, mission_type)
+    raise AssertionError(f"no MISSION_ACK after {2 * len(items)} requests for {len(items)} items")
 
 
 def _wp(lat, lon, rel_alt, cmd=16, p1=0.0):
@@ -412,18 +414,30 @@ def test_tlog_is_readable_by_pymavlink(make_harness, tmp_path):
 
 
 def test_instance_shifts_ports_sysid_and_uid():
+    from flightsim.mavlink.transport import px4_ports
     from flightsim.sitl import Sitl, SitlOptions
 
-    a = Sitl(SitlOptions(instance=150, speed_factor=0))
+    # PX4's port plan, shifted by the instance (computed, not bound: a fixed port
+    # may be taken on a shared machine)
+    assert px4_ports(0) == (14580, 18570, 14540, 14550)
+    assert px4_ports(150) == (14580 + 150, 18570 + 150, 14540 + 150, 14550)
+    assert px4_ports(150, api_port=0, gcs_target=0) == (0, 18570 + 150, 14540 + 150, 0)
+    # the vehicle of instance 150 on ports the OS picks, sending to a client's
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", 0))
+    free = dict(api_port=0, gcs_port=0, api_target=client.getsockname()[1], gcs_target=0)
+    a = Sitl(SitlOptions(instance=150, speed_factor=0, **free))
     try:
         api, gcs = a.endpoint.links
-        assert api.sock.getsockname()[1] == 14580 + 150 and api.target == ("127.0.0.1", 14690)
-        assert gcs.sock.getsockname()[1] == 18570 + 150 and gcs.target == ("127.0.0.1", 14550)
+        assert api.sock.getsockname()[1] != 0 and api.target == ("127.0.0.1", free["api_target"])
+        assert gcs.target is None
         assert a.endpoint.sysid == 151 and api.tx.srcSystem == 151
         uid_a = a.endpoint.autopilot_version().uid
     finally:
         a.close()
-    b = Sitl(SitlOptions(instance=151, speed_factor=0))
+        client.close()
+    b = Sitl(SitlOptions(instance=151, speed_factor=0, api_port=0, gcs_port=0, api_target=0,
+                         gcs_target=0))
     try:
         assert b.endpoint.autopilot_version().uid != uid_a
     finally:
@@ -479,8 +493,6 @@ def test_infinite_command_parameters_denied_and_reposition_flies(harness):
 
 
 def test_several_clients_and_other_systems(harness):
-    import socket
-
     from pymavlink.dialects.v20 import common as mav2
 
     # a second client, from another port, is answered and streamed to as well
@@ -507,8 +519,6 @@ def test_several_clients_and_other_systems(harness):
 
 
 def test_cli_refuses_a_taken_port_and_bad_speed_in_one_line(capsys):
-    import socket
-
     from vantage.cli import main
 
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

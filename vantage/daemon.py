@@ -139,8 +139,10 @@ def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRe
 def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", default="udpin:0.0.0.0:14540",
                         help="pymavlink connection string (udpin:0.0.0.0:14540, tcp:HOST:PORT, "
-                             "a .tlog)")
-    parser.add_argument("--video", type=int, default=5600, help="UDP port of the camera stream")
+                             "a .tlog; udpin:HOST:0: a port the OS picks, printed at start)")
+    parser.add_argument("--video", type=int, default=5600,
+                        help="UDP port of the camera stream (0: one the OS picks, printed at "
+                             "start)")
     parser.add_argument("--models", default="models", help="folder with ssd_vgg.pt, nav_*.pt")
     parser.add_argument("--detector", default="ssd-vgg",
                         help="the detector: ssd-vgg (default: MODELS/ssd_vgg.pt), onnx (your "
@@ -197,38 +199,51 @@ def serve(args, mission=None) -> int:
     threads = getattr(args, "threads", None) or default_threads()
     if threads < 1:
         raise ValueError(f"--threads must be >= 1, got {threads}")
-    detector = load_detector(args.models, threads=threads,
-                             name=getattr(args, "detector", "ssd-vgg"),
-                             path=getattr(args, "detector_file", None))
-    check_labels(detector, [getattr(args, "label", "car")] if mission is None else
-                 [s.label for k, s in mission.steps if hasattr(s, "label")])
-    policies: dict[str, object] = {}
-
-    def policy_for(name: str):
-        if name not in policies:
-            policies[name] = load_policy(args.models, name)
-        return policies[name]
-
-    if mission is None:
-        policy_for(args.policy)  # fail before flying if the model is missing
-    else:
-        for kind, step in mission.steps:
-            if kind == "perceive":
-                policy_for(step.policy)
-    source = detector_source(args.models, detector.name, getattr(args, "detector_file", None))
-    for policy in policies.values():
-        if (why := other_detector(policy, detector.name, source)) is not None:
-            log.warning(why)
     key = load_signing_key(args.signing_key) if args.signing_key else None
-    folder = run_folder(args.out, "companion" if mission is None else f"mission-{mission.name}")
-    label = getattr(args, "label", "car") if mission is None else next(
-        (s.label for k, s in mission.steps if k == "perceive"), "car")
-    recorder = RunRecorder(folder, label)
-    stop = threading.Event()
+    # the link and the video port first, and which ports they are: with port 0 the OS
+    # picks them, and whoever started this process reads them here and points the
+    # vehicle at them while the models load
     session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
+    udp = session.link.udp_port
+    print(f"vantage companion: mavlink {args.connect}"
+          f"{f' (udp port {udp})' if udp is not None else ''}, video udp {session.video.port}",
+          flush=True)
+    try:
+        detector = load_detector(args.models, threads=threads,
+                                 name=getattr(args, "detector", "ssd-vgg"),
+                                 path=getattr(args, "detector_file", None))
+        check_labels(detector, [getattr(args, "label", "car")] if mission is None else
+                     [s.label for k, s in mission.steps if hasattr(s, "label")])
+        policies: dict[str, object] = {}
+
+        def policy_for(name: str):
+            if name not in policies:
+                policies[name] = load_policy(args.models, name)
+            return policies[name]
+
+        if mission is None:
+            policy_for(args.policy)  # fail before flying if the model is missing
+        else:
+            for kind, step in mission.steps:
+                if kind == "perceive":
+                    policy_for(step.policy)
+        source = detector_source(args.models, detector.name,
+                                 getattr(args, "detector_file", None))
+        for policy in policies.values():
+            if (why := other_detector(policy, detector.name, source)) is not None:
+                log.warning(why)
+        folder = run_folder(args.out,
+                            "companion" if mission is None else f"mission-{mission.name}")
+        label = getattr(args, "label", "car") if mission is None else next(
+            (s.label for k, s in mission.steps if k == "perceive"), "car")
+        recorder = RunRecorder(folder, label)
+    except BaseException:
+        session.close()
+        raise
+    stop = threading.Event()
     session.vehicle.on_event = recorder.event
-    print(f"vantage companion: {args.connect}, video udp {session.video.port}, detector "
-          f"{detector.name}{f' ({source})' if source else ''}, run folder {folder}", flush=True)
+    print(f"vantage companion: detector {detector.name}{f' ({source})' if source else ''}, "
+          f"run folder {folder}", flush=True)
 
     def _term(signum, frame):
         stop.set()

@@ -61,27 +61,32 @@ def run_demo(models: str | Path = "models", mission: str | Path | None = None,
         mission.write_text(yaml.safe_dump(data, sort_keys=False))
     for n in notes:
         print(f"vantage demo: {n}", flush=True)
-    sim, api, video = start_sim(world, world_seed, out / "sim.log", speed_factor)
-    comp = None
+    comp = sim = None
     t0 = time.monotonic()
     try:
+        try:
+            comp, api, video = start_companion(models, mission, out / "run", chosen)
+        except (RuntimeError, TimeoutError) as err:
+            raise UserError(f"the companion did not start: {err}") from None
+        sim = start_sim(world, world_seed, out / "sim.log", api, video, speed_factor)
         print(f"vantage demo: vantage sim (world {world}, seed {world_seed}, speed factor "
               f"{speed_factor}) pid {sim.pid}; companion flies {mission} with policy {policy}",
               flush=True)
-        comp = start_companion(api, video, models, mission, out / "run", chosen)
+        text = comp.startup_output
         try:
-            text, _ = comp.communicate(timeout=timeout_s)
+            text += comp.communicate(timeout=timeout_s)[0] or ""
         except subprocess.TimeoutExpired:
             stop(comp)
-            text = comp.stdout.read() if comp.stdout else ""
+            text += comp.stdout.read() if comp.stdout else ""
             raise UserError(f"the companion did not finish within {timeout_s:.0f} s; see "
                             f"{out / 'companion.log'}") from None
         finally:
-            (out / "companion.log").write_text(text if isinstance(text, str) else "")
+            (out / "companion.log").write_text(text)
     finally:
         if comp is not None:
             stop(comp)
-        stop(sim)
+        if sim is not None:
+            stop(sim)
     lines = json_lines(text)
     mission_res = next((d for d in lines if "mission" in d), None)
     files = next((d["files"] for d in lines if "files" in d), {})

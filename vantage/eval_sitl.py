@@ -232,24 +232,30 @@ def run_job(job: dict, out: str) -> dict:
         return {"id": job["id"], "records": records, "wall_s": 0.0, "error": ""}
     mission_path = folder / "mission.yaml"
     mission_path.write_text(yaml.safe_dump(job_mission(job), sort_keys=False))
-    sim, api, video = start_sim(job["world"], job["world_seed"], folder / "sim.log",
-                                job["speed_factor"], job["sim_args"])
-    comp = None
+    sim = None
     text, error = "", ""
     try:
-        comp = start_companion(api, video, job["models"], mission_path, folder / "run",
-                               companion_args(job))
-        try:
-            text, _ = comp.communicate(timeout=job["timeout_s"])
-        except subprocess.TimeoutExpired:
-            stop(comp)
-            text = comp.stdout.read() if comp.stdout else ""
-            error = f"timeout: the job did not finish in {job['timeout_s']:.0f} s"
+        comp, api, video = start_companion(job["models"], mission_path, folder / "run",
+                                           companion_args(job))
+    except (RuntimeError, TimeoutError) as err:
+        comp, error = None, f"the companion did not start: {err}"
+    try:
+        if comp is not None:
+            text = comp.startup_output
+            sim = start_sim(job["world"], job["world_seed"], folder / "sim.log", api, video,
+                            job["speed_factor"], job["sim_args"])
+            try:
+                text += comp.communicate(timeout=job["timeout_s"])[0] or ""
+            except subprocess.TimeoutExpired:
+                stop(comp)
+                text += comp.stdout.read() if comp.stdout else ""
+                error = f"timeout: the job did not finish in {job['timeout_s']:.0f} s"
     finally:
         if comp is not None:
             stop(comp)
-        stop(sim)
-        (folder / "companion.log").write_text(text or "")
+        if sim is not None:
+            stop(sim)
+        (folder / "companion.log").write_text(text)
     mission = next((d for d in json_lines(text) if "mission" in d and "perceive" in d), None)
     if mission is None and not error:
         tail = " | ".join(text.strip().splitlines()[-3:])

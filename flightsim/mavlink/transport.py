@@ -84,6 +84,18 @@ class MavlinkInstance:
 
 
 
+def px4_ports(instance: int = 0, *, api_port: int | None = None, gcs_port: int | None = None,
+              api_target: int | None = None,
+              gcs_target: int | None = None) -> tuple[int, int, int, int]:
+    """PX4 SITL's UDP ports for vehicle ``instance``, the ones given overriding
+    them: (API local 14580+I, GCS local 18570+I, API target 14540+I, GCS target
+    14550). A local port 0 is one the OS picks; a target 0 is none."""
+    return (14580 + instance if api_port is None else api_port,
+            18570 + instance if gcs_port is None else gcs_port,
+            14540 + instance if api_target is None else api_target,
+            14550 if gcs_target is None else gcs_target)
+
+
 def px4_links(instance: int = 0, *, host: str = "127.0.0.1", signing_key: bytes | None = None,
               api_port: int | None = None, gcs_port: int | None = None,
               api_target: int | None = None,
@@ -93,13 +105,12 @@ def px4_links(instance: int = 0, *, host: str = "127.0.0.1", signing_key: bytes 
     * offboard API: local port 14580+I → 127.0.0.1:14540+I, onboard rates;
     * ground station: local port 18570+I → 127.0.0.1:14550, normal rates.
 
-    Ports can be overridden (tests use free ports).
+    Ports can be overridden (:func:`px4_ports`; tests use 0, the OS's).
     """
     sysid = 1 + instance
-    api_port = 14580 + instance if api_port is None else api_port
-    gcs_port = 18570 + instance if gcs_port is None else gcs_port
-    api_target = 14540 + instance if api_target is None else api_target
-    gcs_target = 14550 if gcs_target is None else gcs_target
+    api_port, gcs_port, api_target, gcs_target = px4_ports(
+        instance, api_port=api_port, gcs_port=gcs_port, api_target=api_target,
+        gcs_target=gcs_target)
     return [
         MavlinkInstance("api", (host, api_port), (host, api_target) if api_target else None,
              telemetry.ONBOARD_RATES_HZ, sysid, 1, 0, signing_key),

@@ -1,6 +1,9 @@
-"""Helpers for companion SITL tests: ``vantage sim --world`` on free ports with the
-companion's link, vehicle and video in-process, and TEST DOUBLES for the detector
-and the policy (never shipped as product)."""
+"""Helpers for companion SITL tests: ``vantage sim --world`` on ports the OS picks
+with the companion's link, vehicle and video in-process, and TEST DOUBLES for the
+detector and the policy (never shipped as product).
+
+Ports: whoever listens binds port 0 first (the link, the video input, a proxy)
+and the sim is told to send there; the sim binds port 0 and says which it got."""
 
 from __future__ import annotations
 
@@ -17,7 +20,8 @@ from companion.frame_input import VideoInput
 from companion.link import Link
 from companion.vehicle import Vehicle
 from perception.detectors.registry import Detection, Detector
-from vantage_shared.net import free_udp_port
+from vantage.procs import SIM_PORTS
+from vantage_shared.net import wait_for_line
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CAR_NE = (25.0, 0.0)
@@ -64,20 +68,27 @@ class FixedPolicy:
         return self.p
 
 
-def start_sim(tmp_path, video_port: int, speed_factor: float = 2.0, world: dict | None = None,
-              api_target: int | None = None):
-    """``vantage sim --world`` (a tiny world file) on free ports, own process group:
-    returns ``(proc, api_target, gcs_port)``; stop it with :func:`stop_proc`."""
+def start_sim(tmp_path, video_port: int, api_target: int, speed_factor: float = 2.0,
+              world: dict | None = None):
+    """``vantage sim --world`` (a tiny world file) sending the API link to
+    ``api_target`` and frames to ``video_port`` (both already bound), its own
+    ports the OS's, own process group: returns ``(proc, api_target, gcs_port)``
+    once it has said its ports; stop it with :func:`stop_proc`."""
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(world or WORLD))
-    api_target = api_target or free_udp_port()
-    gcs_port = free_udp_port()
     cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
-           "--api-port", "0", "--gcs-port", str(gcs_port), "--api-target", str(api_target),
+           "--api-port", "0", "--gcs-port", "0", "--api-target", str(api_target),
            "--gcs-target", "0", "--world", str(path), "--video-port", str(video_port)]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             start_new_session=True, text=True)
-    return proc, api_target, gcs_port
+    proc.startup_output = ""
+    try:
+        ports, proc.startup_output = wait_for_line(proc, SIM_PORTS, 120.0,
+                                                   "vantage sim's ports")
+    except BaseException:
+        stop_proc(proc)
+        raise
+    return proc, api_target, int(ports[2])
 
 
 def stop_proc(proc: subprocess.Popen) -> str:
@@ -88,7 +99,24 @@ def stop_proc(proc: subprocess.Popen) -> str:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
-    return proc.stdout.read()[-2000:] if proc.stdout else ""
+    said = getattr(proc, "startup_output", "") + (proc.stdout.read() if proc.stdout else "")
+    return said[-2000:]
+
+
+def ask_until(vehicle: Vehicle, send, done, what: str, tries: int = 40,
+              sim_s: float = 0.25) -> bool:
+    """``send()`` until ``done()``, waiting ``sim_s`` of the vehicle's clock after
+    each try (a command over a link that may lose it); False after ``tries``."""
+    from companion.link import LinkTimeout
+
+    for _ in range(tries):
+        send()
+        try:
+            vehicle.wait_until(done, sim_s, what, check=False)
+            return True
+        except LinkTimeout:
+            continue
+    return False
 
 
 class CompanionRig:
@@ -97,9 +125,14 @@ class CompanionRig:
     def __init__(self, tmp_path, speed_factor: float = 2.0, world: dict | None = None,
                  max_speed_m_s: float = 4.0):
         self.video = VideoInput(port=0, host="127.0.0.1")
-        self.proc, self.api_target, self.gcs_port = start_sim(tmp_path, self.video.port,
-                                                              speed_factor, world)
-        self.link = Link(f"udpin:127.0.0.1:{self.api_target}").start()
+        self.link = Link("udpin:127.0.0.1:0").start()
+        try:
+            self.proc, self.api_target, self.gcs_port = start_sim(
+                tmp_path, self.video.port, self.link.udp_port, speed_factor, world)
+        except BaseException:
+            self.link.close()
+            self.video.close()
+            raise
         self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
         self.video.history = self.vehicle.history
         self.video.start()

@@ -1,6 +1,9 @@
-"""SITL fixtures: ``vantage sim`` as a subprocess on free ports, and a small
-pymavlink client whose waits are in *sim* time (from the vehicle's stamps) with
-a wall-clock guard. The process group is killed in ``finally``."""
+"""SITL fixtures: ``vantage sim`` as a subprocess on ports the OS picks, and a
+small pymavlink client whose waits are in *sim* time (from the vehicle's stamps)
+with a wall-clock guard. The process group is killed in ``finally``.
+
+Ports: the client binds port 0 first and the sim is told to send there; the sim
+binds port 0 itself and says which ports it got (read from its output)."""
 
 from __future__ import annotations
 
@@ -14,21 +17,30 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from vantage_shared.net import free_udp_port
+from vantage.procs import SIM_PORTS
+from vantage_shared.net import local_port, wait_for_line
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 class SimProcess:
-    def __init__(self, speed_factor: float, *extra: str):
-        self.api_target = free_udp_port()
-        self.api_port = free_udp_port()
-        self.gcs_port = free_udp_port()
+    """``vantage sim`` sending its API link to ``api_target`` (a port already
+    bound); ``api_port`` / ``gcs_port`` are the ones it bound, as it says."""
+
+    def __init__(self, speed_factor: float, api_target: int, *extra: str):
+        self.api_target = api_target
         cmd = [sys.executable, "-m", "vantage.cli", "sim", "--speed-factor", str(speed_factor),
-               "--api-port", str(self.api_port), "--gcs-port", str(self.gcs_port),
-               "--api-target", str(self.api_target), "--gcs-target", "0", "--headless", *extra]
+               "--api-port", "0", "--gcs-port", "0", "--api-target", str(api_target),
+               "--gcs-target", "0", "--headless", *extra]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, start_new_session=True, text=True)
+        self.said = ""
+        try:
+            ports, self.said = wait_for_line(self.proc, SIM_PORTS, 120.0, "vantage sim's ports")
+        except BaseException:
+            self.stop()
+            raise
+        self.api_port, self.gcs_port = int(ports[1]), int(ports[2])
 
     def stop(self) -> str:
         if self.proc.poll() is None:
@@ -38,15 +50,17 @@ class SimProcess:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(5)
-        return self.proc.stdout.read() if self.proc.stdout else ""
+        return self.said + (self.proc.stdout.read() if self.proc.stdout else "")
 
 
 class Client:
-    """pymavlink client on the API link. ``sim_s`` is the vehicle's clock as last seen."""
+    """pymavlink client on the API link, on a port the OS picks (``port``).
+    ``sim_s`` is the vehicle's clock as last seen."""
 
-    def __init__(self, port: int):
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+    def __init__(self):
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
                                                source_component=190, dialect="common")
+        self.port = local_port(self.conn)
         self.mav = self.conn.mav
         self.last: dict[str, object] = {}
         self.sim_s = 0.0
@@ -72,6 +86,15 @@ class Client:
         m = self.conn.recv_match(blocking=True, timeout=timeout)
         if m is None:
             return None
+        return self._note(m)
+
+    def drain(self) -> None:
+        """Read everything that has arrived: ``sim_s`` is then the vehicle's clock
+        but for what is still in flight (a tick or two)."""
+        while (m := self.conn.recv_match(blocking=False)) is not None:
+            self._note(m)
+
+    def _note(self, m):
         t = m.get_type()
         self.last[t] = m
         if hasattr(m, "time_boot_ms"):
@@ -82,8 +105,10 @@ class Client:
             self.reached.append(m.seq)
         return m
 
-    def wait(self, pred, sim_s: float, wall_s: float = 60.0):
-        """First message with ``pred(msg)`` true within ``sim_s`` of sim time (None if not)."""
+    def wait(self, pred, sim_s: float, wall_s: float = 60.0, what: str = "a message"):
+        """First message with ``pred(msg)`` true within ``sim_s`` of sim time (None if
+        not); ``TimeoutError`` naming ``what`` if ``wall_s`` pass first (a vehicle
+        that stopped sending, or a clock that stopped)."""
         t_end = None
         wall_end = time.monotonic() + wall_s
         while time.monotonic() < wall_end:
@@ -94,10 +119,12 @@ class Client:
                 return m
             if t_end is not None and self.sim_s > t_end:
                 return None
-        raise TimeoutError(f"wall-clock guard: {wall_s} s")
+        raise TimeoutError(f"wall-clock guard: {wall_s} s waiting for {what} within {sim_s} s "
+                           f"of sim time; the vehicle's clock read {self.sim_s:.2f} s")
 
     def wait_type(self, msg_type: str, sim_s: float = 5.0, cond=None):
-        return self.wait(lambda m: m.get_type() == msg_type and (cond is None or cond(m)), sim_s)
+        return self.wait(lambda m: m.get_type() == msg_type and (cond is None or cond(m)), sim_s,
+                         what=msg_type)
 
     def connect(self):
         hb = self.wait_type("HEARTBEAT", 10.0)
@@ -124,11 +151,13 @@ class Client:
         m = self.last.get("LOCAL_POSITION_NED")
         return None if m is None else (m.x, m.y, m.z)
 
-    def sample(self, msg_type: str, sim_s: float, fn):
-        """Collect ``fn(msg)`` for every ``msg_type`` during ``sim_s`` of sim time."""
+    def sample(self, msg_type: str, sim_s: float, fn, wall_s: float = 60.0):
+        """Collect ``fn(msg)`` for every ``msg_type`` during ``sim_s`` of sim time;
+        ``TimeoutError`` if that much sim time has not passed in ``wall_s``."""
         out = []
         t0 = None
-        while True:
+        wall_end = time.monotonic() + wall_s
+        while time.monotonic() < wall_end:
             m = self._pump_once()
             if t0 is None and self.sim_s > 0:
                 t0 = self.sim_s
@@ -136,6 +165,10 @@ class Client:
                 out.append(fn(m))
             if t0 is not None and self.sim_s - t0 >= sim_s:
                 return out
+        raise TimeoutError(f"wall-clock guard: {wall_s} s sampling {msg_type} for {sim_s} s of "
+                           f"sim time; the vehicle's clock went from "
+                           f"{t0 if t0 is not None else 'nothing'} to {self.sim_s:.2f} s "
+                           f"({len(out)} {msg_type})")
 
     def position_target(self, n, e, d, yaw=math.nan):
         mask = 0b100111111000 if math.isfinite(yaw) else 0b110111111000
@@ -152,8 +185,12 @@ def sitl():
     started = []
 
     def start(speed_factor: float = 1.0, *extra: str):
-        sp = SimProcess(speed_factor, *extra)
-        client = Client(sp.api_target)
+        client = Client()
+        try:
+            sp = SimProcess(speed_factor, client.port, *extra)
+        except BaseException:
+            client.close()
+            raise
         started.append((sp, client))
         client.connect()
         return sp, client

@@ -9,11 +9,10 @@ car by its colour in the streamed image and scores it by its width in pixels
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 
 import pytest
-from companionkit import CAR_NE, CompanionRig, FixedPolicy, RedCarDetector
+from companionkit import CAR_NE, CompanionRig, FixedPolicy, RedCarDetector, ask_until
 from pymavlink import mavutil
 
 from companion.active import ActiveConfig, ActivePerception
@@ -102,12 +101,10 @@ def test_phase3_visits_a1_to_a4_and_the_end_and_keeps_the_best(tmp_path):
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.gcs_port}", source_system=255,
                                          source_component=190, dialect="common")
         assert veh.tm.mode == "OFFBOARD"
-        for _ in range(20):
-            gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
-            if veh.override is not None:
-                break
-            time.sleep(0.25)
-        veh.wait_until(lambda: veh.override is not None, 5.0, "override", check=False)
+        assert ask_until(veh, lambda: gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0,
+                                                                 0, 0),
+                         lambda: veh.override is not None, "the override", tries=20), \
+            "the companion did not notice the ground station's Hold"
         assert not veh.streamer.running
     finally:
         if gcs is not None:
@@ -121,16 +118,13 @@ def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
 
     from companionkit import start_sim, stop_proc
 
-    from companion.frame_input import VideoInput
     from vantage.daemon import Session, watch
 
-    port = VideoInput(port=0, host="127.0.0.1")  # reserve a free port for the stream
-    video_port = port.port
-    port.close()
-    proc, api, _ = start_sim(tmp_path, video_port)
-    session = None
+    # the companion's sockets first, on ports the OS picks; the sim sends to them
+    session = Session("udpin:127.0.0.1:0", 0)
+    proc = None
     try:
-        session = Session(f"udpin:127.0.0.1:{api}", video_port)
+        proc, _, _ = start_sim(tmp_path, session.video.port, session.link.udp_port)
         veh = session.vehicle
         veh.wait_connected(30.0)
         veh.takeoff(8.0)  # PX4 holds after take-off
@@ -157,6 +151,6 @@ def test_watch_mode_triggers_on_an_unsure_target_while_holding(tmp_path):
         assert res.final_confidence > res.initial_confidence
         assert veh.tm.mode == "OFFBOARD"  # holding at the best end point, still streaming
     finally:
-        if session is not None:
-            session.close()
-        print(stop_proc(proc))
+        session.close()
+        if proc is not None:
+            print(stop_proc(proc))

@@ -14,7 +14,6 @@ from companionkit import (
     FixedPolicy,
     LossyProxy,
     RedCarDetector,
-    free_udp_port,
     start_sim,
     stop_proc,
 )
@@ -31,12 +30,12 @@ EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "..", "mission", "examp
 @pytest.mark.sitl
 def test_mission_completes_with_20_percent_loss_and_50_ms_delay(tmp_path):
     mission = load_mission(os.path.join(EXAMPLES, "perceive_car.yaml"))
-    client_port = free_udp_port()
-    proxy = LossyProxy(client_port, loss=0.2, delay_s=0.05, seed=1)
+    link = Link("udpin:127.0.0.1:0").start()  # bound first: the proxy sends to it
+    proxy = LossyProxy(link.udp_port, loss=0.2, delay_s=0.05, seed=1)
     video = VideoInput(port=0, host="127.0.0.1")
-    proc, _, _ = start_sim(tmp_path, video.port, api_target=proxy.sim_side_port)
-    link = Link(f"udpin:127.0.0.1:{client_port}").start()
+    proc = None
     try:
+        proc, _, _ = start_sim(tmp_path, video.port, api_target=proxy.sim_side_port)
         veh = Vehicle(link)
         video.history = veh.history
         video.start()
@@ -53,19 +52,20 @@ def test_mission_completes_with_20_percent_loss_and_50_ms_delay(tmp_path):
         video.close()
         link.close()
         proxy.close()
-        print(stop_proc(proc))
+        if proc is not None:
+            print(stop_proc(proc))
 
 
 @pytest.mark.sitl
 def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
     mission = load_mission(os.path.join(EXAMPLES, "perceive_car.yaml"))
-    video_client = free_udp_port()
-    stall = LossyProxy(video_client)  # the camera stream goes through it
-    video = VideoInput(port=video_client, host="127.0.0.1")
-    proc, api, _ = start_sim(tmp_path, stall.sim_side_port)
-    link = Link(f"udpin:127.0.0.1:{api}").start()
+    video = VideoInput(port=0, host="127.0.0.1")  # bound first: the proxy sends to it
+    stall = LossyProxy(video.port)  # the camera stream goes through it
+    link = Link("udpin:127.0.0.1:0").start()
     stalls = []
+    proc = None
     try:
+        proc, _, _ = start_sim(tmp_path, stall.sim_side_port, link.udp_port)
         veh = Vehicle(link)
         video.history = veh.history
         video.start()
@@ -100,11 +100,13 @@ def test_camera_stall_of_2_s_the_companion_holds_and_resumes(tmp_path):
         video.close()
         link.close()
         stall.close()
-        print(stop_proc(proc))
+        if proc is not None:
+            print(stop_proc(proc))
 
 
 @pytest.mark.sitl
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # its own waits: 240 s to Phase 3, 90 s to the landing
 def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameters(tmp_path):
     """``vantage companion`` (the shipped models) flies the demo mission; it is
     killed (SIGKILL) once it is flying Phase 3's arc. The vehicle's own failsafe:
@@ -118,29 +120,36 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
     from vantage.procs import REPO, start_companion, stop
     from vantage.procs import start_sim as start_sim_proc
     from vantage_shared.mavlink_units import int32_to_param_float
+    from vantage_shared.net import local_port
 
     if not (REPO / "models" / "nav_proposed.pt").exists():
         pytest.skip("needs the shipped models (make models nav-models)")
-    gcs_port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
                                      source_component=190, dialect="common")
-    sim, api, video = start_sim_proc("eval", 0, tmp_path / "sim.log", 2.0,
-                                     gcs_target=gcs_port)
-    comp = None
+    comp = sim = None
     try:
-        assert gcs.wait_heartbeat(timeout=60) is not None
+        # the companion first, on ports the OS picks; the sim sends to them. The
+        # failsafe parameters are set over the GCS link while the companion takes
+        # off: they matter only once it is killed, mid-arc
+        comp, api, video = start_companion(REPO / "models",
+                                           REPO / "mission" / "examples" / "demo.yaml",
+                                           tmp_path / "run")
+        said: list[str] = [comp.startup_output]  # read all along: a full pipe would stall it
+        threading.Thread(target=lambda: said.extend(comp.stdout), daemon=True).start()
+        sim = start_sim_proc("eval", 0, tmp_path / "sim.log", api, video, 2.0,
+                             gcs_target=local_port(gcs))
+        assert gcs.wait_heartbeat(timeout=60) is not None, "no heartbeat from the sim"
         int32 = mavutil.mavlink.MAV_PARAM_TYPE_INT32
         real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
         # PX4 carries INT32 parameters bytewise in the float field
         for name, wire, kind in (("COM_OBL_RC_ACT", int32_to_param_float(4), int32),
                                  ("COM_FAIL_ACT_T", 2.0, real32)):
             gcs.mav.param_set_send(1, 1, name.encode(), wire, kind)
-            ack = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
-            assert ack is not None and ack.param_id == name and ack.param_value == wire, ack
-        comp = start_companion(api, video, REPO / "models",
-                               REPO / "mission" / "examples" / "demo.yaml", tmp_path / "run")
-        said: list[str] = []  # read all along: a full pipe would stall the companion
-        threading.Thread(target=lambda: said.extend(comp.stdout), daemon=True).start()
+            ack, until = None, time.monotonic() + 10  # the companion sets its own ones too
+            while ack is None and time.monotonic() < until:
+                m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+                ack = m if m is not None and m.param_id == name else None
+            assert ack is not None and ack.param_value == wire, (name, ack)
         events = Path(tmp_path / "run" / "events.jsonl")
         deadline = time.monotonic() + 240
         mid_arc, mode_before, texts_before = False, None, []
@@ -189,7 +198,8 @@ def test_companion_killed_mid_arc_the_vehicle_holds_then_lands_per_its_parameter
     finally:
         if comp is not None:
             stop(comp, signal.SIGKILL)
-        stop(sim)
+        if sim is not None:
+            stop(sim)
         gcs.close()
 
 

@@ -15,10 +15,12 @@ import time
 import pytest
 import torch
 import yaml
-from companionkit import REPO, WORLD, free_udp_port, start_sim, stop_proc
+from companionkit import REPO, WORLD, start_sim, stop_proc
 from pymavlink import mavutil
+from waits import wait_for, written_events
 
 from perception.detectors.ssd_vgg import SSDVGGConfig, build_model, save_checkpoint
+from vantage.procs import start_companion, stop
 
 HOLD = (4 << 16) | (3 << 24)
 OFFBOARD = 6 << 16
@@ -53,44 +55,68 @@ def test_sigterm_stops_streaming_and_leaves_the_vehicle_in_hold(tmp_path, tiny_m
     mission.write_text(yaml.safe_dump({"name": "long", "steps": [
         {"takeoff": {"altitude_m": 5}}, {"goto": {"ned_m": [2, 0, -5]}},
         {"hold": {"seconds": 300}}, {"land": {}}]}))
-    video = free_udp_port()
-    sim, api, gcs_port = start_sim(tmp_path, video, speed_factor=2.0, world=WORLD)
-    comp = subprocess.Popen(
-        [sys.executable, "-m", "vantage.cli", "companion", "--connect", f"udpin:127.0.0.1:{api}",
-         "--video", str(video), "--models", str(tiny_models), "--mission", str(mission),
-         "--out", str(tmp_path / "run")], cwd=REPO, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255,
-                                     source_component=190, dialect="common")
+    # the companion first, on ports the OS picks; the sim sends to them
+    comp, api, video = start_companion(tiny_models, mission, tmp_path / "run")
+    sim = gcs = None
     try:
+        sim, _, gcs_port = start_sim(tmp_path, video, api, speed_factor=2.0, world=WORLD)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255,
+                                         source_component=190, dialect="common")
         hb = gcs_heartbeat(gcs, 90.0, lambda m: m.custom_mode == OFFBOARD)
         assert hb is not None, "the companion never took the vehicle to OFFBOARD"
-        time.sleep(1.0)  # in the 300 s hold step now
+        events = tmp_path / "run" / "events.jsonl"
+        wait_for(lambda: any(e.get("kind") == "step" and e.get("step") == "hold"
+                             for e in written_events(events)), 60.0,
+                 "the companion to start the mission's 300 s hold step")
         os.killpg(comp.pid, signal.SIGTERM)
         out, _ = comp.communicate(timeout=30)
+        out = comp.startup_output + out
         assert comp.returncode == 0, out
         assert "stopping, vehicle left in Hold" in out
         hb = gcs_heartbeat(gcs, 10.0, lambda m: m.custom_mode == HOLD)
         assert hb is not None, "the vehicle is not in Hold"
         assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # still flying, holding
-        # and it stays in Hold with no setpoints arriving: every later heartbeat says so
-        later = []
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:
-            m = gcs_heartbeat(gcs, 2.0)
-            if m is not None:
-                later.append(m.custom_mode)
+        # and it stays in Hold with no setpoints arriving: every heartbeat of the next
+        # 4 s of sim time (its stamps; COM_OF_LOSS_T is 1 s) says so
+        later = heartbeat_modes(gcs, 4.0)
         assert len(later) >= 3 and set(later) == {HOLD}, [hex(x) for x in later]
     finally:
-        gcs.close()
-        if comp.poll() is None:
-            os.killpg(comp.pid, signal.SIGKILL)
-            comp.wait(5)
-        print(stop_proc(sim))
+        if gcs is not None:
+            gcs.close()
+        stop(comp, signal.SIGKILL)
+        if sim is not None:
+            print(stop_proc(sim))
+
+
+def heartbeat_modes(conn, sim_s: float, wall_s: float = 60.0) -> list[int]:
+    """The vehicle's ``custom_mode`` in every heartbeat during ``sim_s`` of its own
+    clock (``time_boot_ms`` of the messages between), as a GCS that keeps its
+    heartbeat going; ``TimeoutError`` if that much sim time does not pass in ``wall_s``."""
+    modes, t0, t = [], None, None
+    end = time.monotonic() + wall_s
+    last = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() - last > 0.5:
+            last = time.monotonic()
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                                    mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = conn.recv_match(blocking=True, timeout=0.2)
+        if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
+            continue
+        if hasattr(m, "time_boot_ms"):
+            t = m.time_boot_ms / 1000.0
+            t0 = t if t0 is None else t0
+            if t - t0 >= sim_s:
+                return modes
+        elif m.get_type() == "HEARTBEAT" and t0 is not None:
+            modes.append(m.custom_mode)
+    raise TimeoutError(f"{sim_s} s of the vehicle's clock did not pass in {wall_s} s "
+                       f"(it read {t0} -> {t}); heartbeats seen: {modes}")
 
 
 @pytest.mark.sitl
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # its own demo --timeout 240 and subprocess limit 300, loaded
 def test_demo_runs_sim_and_companion_processes_and_writes_outputs(tmp_path, tiny_models):
     world = tmp_path / "w.yaml"
     world.write_text(yaml.safe_dump(WORLD))

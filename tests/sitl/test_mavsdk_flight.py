@@ -24,6 +24,9 @@ SPEED = 5.0
 
 
 def free_tcp_port() -> int:
+    """A TCP port for mavsdk_server's gRPC API. (The one port handed on after its
+    socket closes: MAVSDK-Python must name the port before it starts the server,
+    and the server does not say which it got for port 0.)"""
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -39,16 +42,16 @@ async def first(gen, pred, wall_s):
     return await asyncio.wait_for(scan(), wall_s)
 
 
-async def fly(udp_port: int, log: list):
+async def fly(address: str, log: list):
     drone = mavsdk.System(port=free_tcp_port())
     try:
-        return await _fly(drone, udp_port, log)
+        return await _fly(drone, address, log)
     finally:
         drone._stop_mavsdk_server()  # the bundled server is a child process: never leave it
 
 
-async def _fly(drone, udp_port: int, log: list):
-    await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+async def _fly(drone, address: str, log: list):
+    await drone.connect(system_address=address)
     await first(drone.core.connection_state(), lambda s: s.is_connected, 20)
     await first(drone.telemetry.health(),
                 lambda h: h.is_global_position_ok and h.is_home_position_ok, 20)
@@ -104,11 +107,14 @@ async def _fly(drone, udp_port: int, log: list):
     return radii
 
 
+@pytest.mark.timeout(600)  # its own limit: 240 s of flight
 def test_mavsdk_connect_arm_takeoff_offboard_orbit_mission_land(sitl):
     sp, client = sitl(SPEED)
-    client.close()  # MAVSDK takes over the API port
+    client.close()
     log: list = []
-    radii = asyncio.run(asyncio.wait_for(fly(sp.api_target, log), 240))
+    # MAVSDK sends to the port the sim bound (and said), and the sim answers it: no
+    # port is handed from one socket to another
+    radii = asyncio.run(asyncio.wait_for(fly(f"udpout://127.0.0.1:{sp.api_port}", log), 240))
     print(log)
     assert log[-1] == "landed and disarmed", log
     assert max(abs(r - 5.0) for r in radii) <= 0.5, (min(radii), max(radii))

@@ -9,7 +9,7 @@ import os
 import time
 
 import pytest
-from companionkit import WORLD, CompanionRig, FixedPolicy, RedCarDetector
+from companionkit import WORLD, CompanionRig, FixedPolicy, RedCarDetector, ask_until
 
 from companion.record import RunRecorder
 from mission.runner import run_mission
@@ -118,11 +118,8 @@ def test_ground_station_hold_during_a_mission_orbit_stops_the_mission(tmp_path):
         # a second into the autopilot's ORBIT, the ground station asks for Hold
         # (PX4 custom mode AUTO.LOITER) until the companion has noticed
         v.sleep_sim(1.0)
-        for _ in range(40):
-            gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
-            if v.override is not None:
-                return
-            time.sleep(0.25)
+        ask_until(v, lambda: gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0),
+                  lambda: v.override is not None, "the companion to notice the override")
 
     def on_event(kind, data):
         events.append(kind)

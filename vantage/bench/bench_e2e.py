@@ -33,8 +33,6 @@ from pathlib import Path
 
 import numpy as np
 
-from vantage_shared.net import free_udp_port as _free_udp_port
-
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -68,15 +66,14 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
 
     threads = threads or default_threads()  # as vantage companion runs it
     detector = create("ssd-vgg", checkpoint=str(ckpt), threads=threads)
-    api, video = _free_udp_port(), _free_udp_port()
+    # the companion's sockets first, on ports the OS picks; the sim sends to them
+    session = Session("udpin:127.0.0.1:0", 0)
     sim = subprocess.Popen(
         [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--speed-factor", "1",
-         "--api-port", "0", "--gcs-port", "0", "--api-target", str(api), "--gcs-target", "0",
-         "--video-port", str(video)], cwd=REPO, stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL, start_new_session=True)
-    session = None
+         "--api-port", "0", "--gcs-port", "0", "--api-target", str(session.link.udp_port),
+         "--gcs-target", "0", "--video-port", str(session.video.port)], cwd=REPO,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        session = Session(f"udpin:127.0.0.1:{api}", video)
         veh = session.vehicle
         veh.wait_connected(120.0)
         veh.takeoff(8.0)
@@ -109,8 +106,7 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
         time.sleep(3.0 / veh.streamer.rate_hz)  # the last decision's setpoint goes out
         latencies = _latencies(decided, list(veh.streamer.sends))
     finally:
-        if session is not None:
-            session.close()
+        session.close()
         if sim.poll() is None:
             os.killpg(sim.pid, signal.SIGTERM)
             try:

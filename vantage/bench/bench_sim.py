@@ -31,7 +31,6 @@ from flightsim.vehicle.config import VehicleConfig
 from flightsim.vehicle.control import Setpoint
 from flightsim.vehicle.fdm import MOTOR_NAMES, _quiet_stdout
 from flightsim.vehicle.sim import Simulation
-from vantage_shared.net import free_udp_port as _free_udp_port
 
 
 def raw_jsbsim_rtf(physics_hz: int, steps: int) -> float:
@@ -70,17 +69,19 @@ def _square_mission(sim: Simulation, seconds: float) -> None:
         i += 1
 
 
-def _client_main(ports: list[int]) -> None:
-    """The benchmark's MAVLink client: decode everything on ``ports``, heartbeat at
-    1 Hz, print the counts as JSON on SIGTERM."""
+def _client_main(links: int = 2) -> None:
+    """The benchmark's MAVLink client: ``links`` sockets on ports the OS picks
+    (said on its first line, ``ready PORT...``), decode everything on them,
+    heartbeat at 1 Hz, print the counts as JSON on SIGTERM."""
     from pymavlink import mavutil
 
-    conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{p}", source_system=255,
-                                        source_component=190, dialect="common") for p in ports]
+    conns = [mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                        source_component=190, dialect="common")
+             for _ in range(links)]
     counts = {"messages": 0}
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
-    print("ready", flush=True)
+    print("ready", *(c.port.getsockname()[1] for c in conns), flush=True)
     last_hb = 0.0
     socks = {c.port.fileno(): c for c in conns}
     while not stop:
@@ -107,15 +108,15 @@ def mavlink_rtf(seconds: float, physics_hz: int) -> dict:
     """``vantage sim``'s loop as fast as possible, streaming to a client process."""
     from flightsim.sitl import Sitl, SitlOptions
 
-    ports = [_free_udp_port(), _free_udp_port()]
-    client = subprocess.Popen([sys.executable, "-m", "vantage.bench.bench_sim", "--client",
-                               *map(str, ports)], stdout=subprocess.PIPE, text=True,
-                              start_new_session=True)
+    client = subprocess.Popen([sys.executable, "-m", "vantage.bench.bench_sim", "--client"],
+                              stdout=subprocess.PIPE, text=True, start_new_session=True)
     sitl = None
     try:
-        if client.stdout.readline().strip() != "ready":
-            raise RuntimeError("benchmark client did not start")
-        opts = SitlOptions(speed_factor=0, api_port=_free_udp_port(), gcs_port=_free_udp_port(),
+        said = client.stdout.readline().split()
+        if len(said) != 3 or said[0] != "ready":
+            raise RuntimeError(f"benchmark client did not start (it said {said})")
+        ports = [int(p) for p in said[1:]]
+        opts = SitlOptions(speed_factor=0, api_port=0, gcs_port=0,
                            api_target=ports[0], gcs_target=ports[1])
         sitl = Sitl(opts, VehicleConfig(physics_hz=physics_hz))
         wall_end = time.monotonic() + 10.0
@@ -187,4 +188,4 @@ def bench_sim(seconds: float = 120.0, physics_hz: int = 500, repeats: int = 3) -
 
 if __name__ == "__main__":
     if len(sys.argv) >= 2 and sys.argv[1] == "--client":
-        _client_main([int(p) for p in sys.argv[2:]])
+        _client_main()
