@@ -5,12 +5,12 @@ the retries; heartbeats as an onboard controller; pilot override detection."""
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 
 import pytest
 from pymavlink import mavutil
+from waits import wait_for
 
 from companion.link import COMPANION_COMPID, CommandDenied, Link, LinkTimeout
 from companion.vehicle import PilotOverride, Vehicle
@@ -22,19 +22,12 @@ OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 class FakeAutopilot:
     """Sends heartbeats (sysid 1, compid 1) and answers COMMAND_LONG per ``results``
     (command -> MAV_RESULT; a command not in it gets no answer at all)."""
 
     def __init__(self, port: int, results: dict[int, int]):
+        """Talks to the companion's link bound on ``port``."""
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1, dialect="common")
         self.results = results
@@ -81,10 +74,27 @@ class FakeAutopilot:
                 self.conn.mav.command_ack_send(m.command, self.results[m.command], 0, 0,
                                                m.get_srcSystem(), m.get_srcComponent())
 
+    def got(self, msg_type: str) -> list:
+        return [m for m in list(self.received) if m.get_type() == msg_type]
+
+    def wait_got(self, msg_type: str, n: int, timeout_s: float = 5.0) -> list:
+        """The ``msg_type`` messages received once there are at least ``n``."""
+        wait_for(lambda: len(self.got(msg_type)) >= n, timeout_s,
+                 f"{n} {msg_type} at the fake autopilot (got {len(self.got(msg_type))})")
+        return self.got(msg_type)
+
     def close(self):
         self._stop.set()
         self.thread.join(2)
         self.conn.close()
+
+
+def flush(link: Link, ap: FakeAutopilot) -> None:
+    """Everything the link sent so far has reached ``ap``: a marker sent now
+    arrives after it (UDP on loopback keeps one socket's order)."""
+    n = len(ap.got("STATUSTEXT"))
+    link.send("statustext", mavlink.MAV_SEVERITY_DEBUG, b"flush", 0, 0)
+    ap.wait_got("STATUSTEXT", n + 1)
 
 
 @pytest.fixture
@@ -92,9 +102,9 @@ def pair():
     made = []
 
     def make(results):
-        port = free_port()
-        link = Link(f"udpin:127.0.0.1:{port}", heartbeat_hz=10.0).start()
-        ap = FakeAutopilot(port, results)
+        # the link binds first, on a port the OS picks; the autopilot sends to it
+        link = Link("udpin:127.0.0.1:0", heartbeat_hz=10.0).start()
+        ap = FakeAutopilot(link.udp_port, results)
         made.append((link, ap))
         link.wait_heartbeat(5.0)
         return link, ap
@@ -110,9 +120,7 @@ def pair():
 def test_accepted_command_returns_and_heartbeats_say_onboard_controller(pair):
     link, ap = pair({400: mavlink.MAV_RESULT_ACCEPTED})
     link.command(400, 1, timeout_s=1.0)
-    time.sleep(0.3)
-    hbs = [m for m in ap.received if m.get_type() == "HEARTBEAT"]
-    assert hbs, "no companion heartbeat"
+    hbs = ap.wait_got("HEARTBEAT", 1)
     assert hbs[0].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
     assert hbs[0].autopilot == mavlink.MAV_AUTOPILOT_INVALID
     assert hbs[0].get_srcComponent() == COMPANION_COMPID
@@ -133,16 +141,18 @@ def test_unanswered_command_is_retried_then_link_timeout(pair):
     t0 = time.monotonic()
     with pytest.raises(LinkTimeout) as err:
         link.command(21, timeout_s=0.3, retries=3)
-    assert 0.85 < time.monotonic() - t0 < 3.0
+    # it waited out each try (a wait is never shorter than asked, however loaded
+    # the machine; how much longer it took is not this test's business)
+    assert time.monotonic() - t0 >= 0.9
     assert err.value.seconds == pytest.approx(0.9)
     assert "COMMAND_ACK for MAV_CMD_NAV_LAND" in err.value.what
-    time.sleep(0.1)
-    tries = [m for m in ap.received if m.get_type() == "COMMAND_LONG"]
+    # all three were sent before it gave up (UDP on loopback keeps their order)
+    tries = ap.wait_got("COMMAND_LONG", 3)
     assert [m.confirmation for m in tries] == [0, 1, 2]
 
 
 def test_silent_vehicle_is_a_link_timeout():
-    link = Link(f"udpin:127.0.0.1:{free_port()}").start()
+    link = Link("udpin:127.0.0.1:0").start()
     try:
         with pytest.raises(LinkTimeout, match="heartbeat from system 1"):
             link.wait_heartbeat(0.3)
@@ -151,7 +161,7 @@ def test_silent_vehicle_is_a_link_timeout():
 
 
 def test_a_bad_parameter_is_refused_before_anything_is_sent():
-    link = Link(f"udpin:127.0.0.1:{free_port()}")
+    link = Link("udpin:127.0.0.1:0")
     try:
         for value in (math.nan, math.inf):
             with pytest.raises(ValueError, match="GF_MAX_HOR_DIST: .* not a finite number"):
@@ -187,11 +197,12 @@ def test_pilot_override_stops_the_streamer_and_yields(pair):
     ap.custom_mode = HOLD  # a ground station switches to Hold
     veh.wait_until(lambda: veh.override is not None, 2.0, "override", check=False)
     assert "left OFFBOARD for HOLD" in veh.override
+    n = len(ap.got("SET_POSITION_TARGET_LOCAL_NED"))
+    # the streamer's thread has ended, so nothing more can come from it; what it
+    # sent has all arrived once a marker sent now has: at most one was in flight
     assert not veh.streamer.running
-    n = len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"])
-    time.sleep(0.3)
-    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) \
-        <= n + 1  # at most one in flight when it stopped
+    flush(link, ap)
+    assert len(ap.got("SET_POSITION_TARGET_LOCAL_NED")) <= n + 1
     with pytest.raises(PilotOverride):
         veh.goto((5.0, 0.0, -5.0))
 
@@ -231,21 +242,26 @@ def test_offboard_accepted_but_never_shown_is_asked_again(pair, caplog):
 def test_streamer_sends_at_least_20_hz_while_running(pair):
     link, ap = pair({})
     veh = Vehicle(link)
-    veh.streamer.set((1.0, 2.0, -5.0), 0.5)
-    t0 = time.monotonic()
-    veh.streamer.start()
-    time.sleep(1.0)
-    veh.streamer.stop()
-    dt = time.monotonic() - t0
-    time.sleep(0.1)
-    sps = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert len(sps) / dt >= 20.0, len(sps)
+    s = veh.streamer
+    with pytest.raises(ValueError, match=">= 20 Hz"):
+        type(s)(link, veh.tm, rate_hz=10.0)
+    s.set((1.0, 2.0, -5.0), 0.5)
+    s.start()
+    wait_for(lambda: s.sent >= 30, 30.0, "30 setpoints streamed")
+    s.stop()
+    assert not s.running
+    flush(link, ap)
+    sps = ap.got("SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sps) == s.sent >= 30  # each one went out, and none after stop()
     m = sps[-1]
     assert (m.x, m.y, m.z) == pytest.approx((1.0, 2.0, -5.0)) and m.yaw == pytest.approx(0.5)
     assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and m.type_mask == 0b100111111000
-    n = len(sps)
-    time.sleep(0.3)
-    assert len([m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]) == n
+    # its schedule, from its own send times (wall: the rate PX4 asks for): the
+    # thread keeps a fixed period and catches up after a late wake-up, so on a
+    # loaded machine the median interval still is the period, within 20 Hz's
+    walls = [w for _, w in s.sends]
+    gaps = sorted(b - a for a, b in zip(walls, walls[1:], strict=False))
+    assert gaps[len(gaps) // 2] <= 1 / 20, gaps
 
 
 def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
@@ -260,8 +276,7 @@ def test_streamer_carrot_moves_at_the_speed_limit_in_sim_time(pair):
         veh.tm.time_us = k * 250_000
         s.send_once()
     assert s.carrot_ned_m == pytest.approx((2.5, 0.0, -5.0))  # 5 sends x 0.25 s x 2 m/s
-    time.sleep(0.1)
-    last = [m for m in ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][-1]
+    last = ap.wait_got("SET_POSITION_TARGET_LOCAL_NED", 6)[-1]
     assert last.yaw == pytest.approx(math.atan2(10.0, 10.0))  # facing the look-at point
     with pytest.raises(ValueError, match="finite"):
         s.set((math.nan, 0.0, -5.0))
@@ -297,22 +312,15 @@ def test_e2e_latency_is_to_the_first_setpoint_with_that_frames_decision():
 def test_link_loss_is_noticed_and_recovered():
     from vantage.daemon import Session
 
-    port = free_port()
-    session = Session(f"udpin:127.0.0.1:{port}", video_port=0, link_loss_s=0.5)
-    ap = FakeAutopilot(port, {})
+    session = Session("udpin:127.0.0.1:0", video_port=0, link_loss_s=0.5)
+    ap = FakeAutopilot(session.link.udp_port, {})
     try:
         session.link.wait_heartbeat(5.0)
         assert not session.link_lost
         ap.silent = True
-        end = time.monotonic() + 5.0
-        while not session.link_lost and time.monotonic() < end:
-            time.sleep(0.1)
-        assert session.link_lost
+        wait_for(lambda: session.link_lost, 10.0, "the session to notice the lost link")
         ap.silent = False
-        end = time.monotonic() + 5.0
-        while session.link_lost and time.monotonic() < end:
-            time.sleep(0.1)
-        assert not session.link_lost
+        wait_for(lambda: not session.link_lost, 10.0, "the session to see the link back")
     finally:
         session.close()
         ap.close()
@@ -324,8 +332,7 @@ def test_say_sends_statustext_long_ones_in_chunks(pair):
     v.say("AP: improved 0.42->0.58", 5)
     text = "AP: improved 0.42->0.58 and more text that is too long for one STATUSTEXT"
     v.say(text, 5)
-    time.sleep(0.3)
-    short, *chunks = [m for m in ap.received if m.get_type() == "STATUSTEXT"]
+    short, *chunks = ap.wait_got("STATUSTEXT", 3)
     assert short.severity == mavlink.MAV_SEVERITY_NOTICE
     assert short.text == "AP: improved 0.42->0.58" and short.id == 0
     assert [(c.id, c.chunk_seq) for c in chunks] == [(2, 0), (2, 1)]
@@ -340,9 +347,7 @@ def test_long_statustext_is_reassembled_and_a_crash_keeps_the_whole_report(pair)
         ap.conn.mav.statustext_send(2, chunk, text_id, seq)
     for chunk, text_id, seq in statustext_chunks("short", 8):
         ap.conn.mav.statustext_send(6, chunk, text_id, seq)
-    deadline = time.monotonic() + 3
-    while "short" not in v.tm.texts and time.monotonic() < deadline:
-        time.sleep(0.02)
+    wait_for(lambda: "short" in v.tm.texts, 5.0, "the STATUSTEXT 'short' at the companion")
     assert v.tm.texts[-2:] == [report, "short"]
     assert v.crash == report  # flagged at the first chunk, then the whole text
 

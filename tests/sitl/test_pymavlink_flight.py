@@ -67,15 +67,18 @@ def test_connect_arm_takeoff_offboard_orbit_mission_land_disarm(sitl):
         la, lo, _ = HOME.to_geodetic(n, e, 0.0)
         items.append((round(la * 1e7), round(lo * 1e7)))
     c.mav.mission_count_send(1, 1, len(items), 0)
-    while True:
-        m = c.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 5.0)
-        assert m is not None
+    for _ in range(2 * len(items) + 1):  # a request per item (a lost one asked again), an ack
+        m = c.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 5.0,
+                   what="a mission request or ack")
+        assert m is not None, "no mission request or ack in 5 s of sim time"
         if m.get_type() == "MISSION_ACK":
             assert m.type == mavlink.MAV_MISSION_ACCEPTED
             break
         x, y = items[m.seq]
         c.mav.mission_item_int_send(1, 1, m.seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16,
                                     0, 1, 0, 0, 0, math.nan, x, y, 10.0, 0)
+    else:
+        raise AssertionError(f"no MISSION_ACK after {2 * len(items)} requests")
     assert c.set_mode(AUTO, 4).result == 0
     done = c.wait_type("MISSION_CURRENT", 60.0,
                        lambda m: m.mission_state == mavlink.MISSION_STATE_COMPLETE)
@@ -97,9 +100,8 @@ def test_connect_arm_takeoff_offboard_orbit_mission_land_disarm(sitl):
 @pytest.mark.parametrize("speed_factor", [1.0, 5.0])
 def test_offboard_loss_failsafe_timing_in_sim_time(sitl, speed_factor):
     """A 20 Hz wall-clock stream keeps OFFBOARD alive at X = 1 and 5; when it stops,
-    Hold follows after COM_OF_LOSS_T (1 s) of *sim* time, i.e. 1/X s of wall time."""
-    import time
-
+    Hold follows after COM_OF_LOSS_T (1 s) of *sim* time, read from the vehicle's
+    own stamps (a failsafe timed in wall time would take X s of sim time here)."""
     sp, c = sitl(speed_factor)
     assert c.command(400, 1).result == 0
     c.stream = lambda: c.position_target(0.0, 0.0, -2.0)
@@ -108,15 +110,16 @@ def test_offboard_loss_failsafe_timing_in_sim_time(sitl, speed_factor):
     beats = c.sample("HEARTBEAT", 2.0, lambda m: m.custom_mode)
     assert beats and all(b == 6 << 16 for b in beats)  # the stream kept offboard alive
     c.stream = None
-    t_stop_sim, t_stop_wall = c.last_stream_sim_s, c.last_stream_wall_s
+    # the last setpoint goes out once the client has read all the vehicle sent, so
+    # the client's clock then is the vehicle's but for a tick or two in flight
+    c.drain()
+    c.position_target(0.0, 0.0, -2.0)
+    t_stop_sim = c.sim_s
     lost = c.wait_type("STATUSTEXT", 5.0, lambda m: "offboard control lost" in m.text)
-    assert lost is not None
-    dt_wall = time.monotonic() - t_stop_wall
+    assert lost is not None, "no 'offboard control lost' within 5 s of sim time"
+    # sim time of the last stamped message before the STATUSTEXT (same tick)
     dt_sim = c.texts[-1][0] - t_stop_sim
-    assert c.wait(mode_is(AUTO, 3), 2.0) is not None  # Hold
-    # sim times as the client saw them: of the last setpoint sent (the client may read a
-    # little behind the vehicle's clock, which only lengthens dt_sim), and of the last
-    # stamped message before the STATUSTEXT (same tick)
+    assert c.wait(mode_is(AUTO, 3), 2.0, what="Hold") is not None  # Hold
+    # the setpoint's arrival may lag the client's clock a little (only lengthening
+    # dt_sim), and the vehicle checks the timeout once per tick
     assert 0.95 <= dt_sim <= 1.3, dt_sim
-    # and in wall time it took 1/X s: the timeout scales with the speed factor
-    assert 0.7 / speed_factor < dt_wall < 1.0 / speed_factor + 0.4, dt_wall
