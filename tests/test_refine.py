@@ -1,7 +1,5 @@
 """ssd-vgg's second stage (perception.detectors.refine, perception.training.train_refiner)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -315,88 +313,6 @@ def test_train_refiner_end_to_end_resumes_and_recalibrates(tmp_path, monkeypatch
     recalibrate(out, data, "temperature", "recal")
     again = SSDVGGDetector(checkpoint=out)
     assert again.refine is not None and again.meta["calibration"]["kind"] == "temperature"
-
-
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "ssd_vgg.pt"
-
-
-def _unlike_frames() -> dict[str, np.ndarray]:
-    """Frames with every count of detections: a tiny world's car and person
-    from near and far, and frames of nothing much."""
-    from worldkit import tiny_world_config
-
-    from flightsim.world.scene import World
-    from vantage_shared.camera_model import CameraPose
-
-    car = {"kind": "car", "style": "saloon", "pos_ne_m": [10.0, 0.0], "yaw_deg": 90.0}
-    person = {"kind": "person", "pos_ne_m": [12.0, 4.0], "yaw_deg": 0.0}
-    frames = {}
-    with World(tiny_world_config([car, person]), seed=3) as world:
-        for eye in [(-5.0, -3.0, -6.0), (-25.0, 10.0, -12.0), (-40.0, -20.0, -10.0)]:
-            pose = CameraPose.look_at(eye, world.targets[0].center_ned_m)
-            frames[f"world from {eye}"] = world.render(pose, ground_truth=False).image
-    rng = np.random.default_rng(0)
-    frames["noise"] = rng.integers(0, 255, size=(240, 420, 3), dtype=np.uint8)
-    frames["grey"] = np.full((240, 420, 3), 128, dtype=np.uint8)
-    frames["black"] = np.zeros((240, 420, 3), dtype=np.uint8)
-    # a frame the shipped detector finds nothing in at all (not even a box it
-    # scores 0): the grey one was, until the detector of 21 Dec 13:40; this
-    # green is one of 15 of 300 random flat colours empty for it
-    frames["green"] = np.full((240, 420, 3), (96, 193, 81), dtype=np.uint8)
-    frames["sky over ground"] = np.concatenate(
-        [np.full((120, 420, 3), (150, 190, 230), dtype=np.uint8),
-         rng.integers(60, 120, size=(120, 420, 3), dtype=np.uint8)])
-    return frames
-
-
-def test_shipped_detector_in_onnxruntime_detects_what_it_detects_in_pytorch(tmp_path):
-    """ssd-vgg's default backend on a CPU (its graph in onnxruntime) and the ONNX
-    export, against PyTorch. The graph is traced on one random frame; frames
-    with other counts of candidates and boxes must run too: a top-k of the
-    traced count, or an index of the traced count of boxes, failed in
-    onnxruntime on every real frame with fewer than 200 candidates of a class
-    or fewer boxes than the second stage takes."""
-    from perception.detectors.onnx_detector import ONNXDetector, export_ssd_vgg
-
-    torch_det = SSDVGGDetector(checkpoint=SHIPPED, backend="torch")
-    ort_det = SSDVGGDetector(checkpoint=SHIPPED)
-    assert ort_det.backend == "onnxruntime"
-    onnx_path = export_ssd_vgg(SHIPPED, tmp_path / "m.onnx")
-    exported = ONNXDetector(adapter=onnx_path.with_suffix(".yaml"))
-    frames = _unlike_frames()
-    want = {name: torch_det.detect(im) for name, im in frames.items()}
-    # what makes the frames unlike each other (and unlike the traced one)
-    assert len(want["green"]) == 0 and 0 < len(want["black"]) < torch_det.refine.config.max_boxes
-    assert len(want["grey"]) == torch_det.refine.config.max_boxes
-    assert len({len(d) for d in want.values()}) >= 5
-    near = want["world from (-5.0, -3.0, -6.0)"]
-    assert {d.label for d in near if d.score > 0.9} == {"car", "person"}
-    for name, image in frames.items():
-        for det in (ort_det, exported):
-            # boxes the calibration scores 0 tie: float rounding may settle their
-            # NMS either way (on the black frame, two boxes at 0.0 differ)
-            a = [d for d in want[name] if d.score > 1e-3]
-            b = [d for d in det.detect(image) if d.score > 1e-3]
-            assert len(a) == len(b), (name, det.name)
-            for da, db in zip(a, b, strict=True):
-                assert da.label == db.label and abs(da.score - db.score) < 1e-3, name
-                assert np.allclose(da.box_xyxy, db.box_xyxy, atol=1e-2), name
-
-
-def test_vantage_export_detector_writes_the_graph_and_its_adapter(tmp_path, capsys):
-    from vantage.cli import main
-
-    out = tmp_path / "ssd_vgg.onnx"
-    assert main(["export", "detector", "--checkpoint", str(SHIPPED), "--out", str(out)]) == 0
-    said = capsys.readouterr().out
-    assert out.stat().st_size > 1_000_000
-    assert "label_offset: 1" in out.with_suffix(".yaml").read_text()
-    assert "onnxruntime matches PyTorch on 4 frames" in said
-    assert main(["export", "detector", "--out", str(tmp_path / "m.txt")]) == 2
-    assert "name the .onnx file" in capsys.readouterr().err
-    assert main(["export", "detector", "--checkpoint", str(tmp_path / "no.pt"),
-                 "--out", str(out)]) == 2
-    assert "no such checkpoint" in capsys.readouterr().err
 
 
 def test_onnx_export_has_the_second_stage(tmp_path):

@@ -195,7 +195,7 @@ def onnx_graph(net: FrozenSSD, refine: Refine | None) -> bytes:
     ``[1, H, W, 3]`` RGB 0–255 float32), outputs ``boxes`` (xyxy pixels),
     ``scores`` (uncalibrated) and ``labels`` (from 1)."""
     h, w = net.image_hw
-    # a random frame: the graph must not depend on which (tests/test_refine.py)
+    # a random frame: the graph must not depend on which (tests/test_shipped_models.py)
     frame = torch.rand(1, h, w, 3, generator=torch.Generator().manual_seed(0)) * 255
     buf = io.BytesIO()
     with warnings.catch_warnings():
