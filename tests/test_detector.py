@@ -88,7 +88,7 @@ def test_frozen_ssd_gives_torchvision_ssd_detections(base):
     decoding): the boxes, scores and labels must be SSD.forward's in eval mode.
     (In PyTorch: an untrained net ties scores to 1e-6, and onnxruntime's float
     rounding breaks NMS's ties otherwise. Its graph is checked against this
-    one on the shipped detector, in tests/test_refine.py.)"""
+    one on the shipped detector, in tests/test_shipped_models.py.)"""
     torch.manual_seed(0)
     config = replace(base, box_voting_iou=None)
     model = build_model(config)
@@ -194,7 +194,11 @@ def test_training_reduces_loss_and_checkpoint_round_trips(tmp_path):
     assert cov["train_coverage"]["covered"] >= cov["train_coverage_torchvision"]["covered"]
     # held-out ECE (one val world here: 2-fold by image), not the in-sample fit
     assert "2-fold" in det.meta["ece_after_method"]
-    assert det.meta["ece_after"] >= 0 and "ece_after_in_sample" in det.meta
+    # the calibration works: held out, its error is below the raw scores' (an
+    # untrained net's scores are far from calibrated); that it is held out is
+    # test_cross_fitted_calibration_is_held_out's
+    assert "ece_after_in_sample" in det.meta
+    assert 0 <= det.meta["ece_after"] < det.meta["ece_before"] - 0.05, det.meta
     assert out.with_suffix(".reliability.png").stat().st_size > 5000
     # PR curves and each target's confidence against distance and visibility
     assert out.with_suffix(".pr.png").stat().st_size > 5000
@@ -825,7 +829,7 @@ def test_hog_person_detector_is_real_opencv():
         detection.create("hog-person", upscale=10)
 
 
-def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
+def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys, monkeypatch):
     from perception.training.train_detector import TrainImages, available_memory_mb
 
     ds = CocoDetectionDataset(synthetic_dataset(tmp_path / "data"), "train")
@@ -839,8 +843,19 @@ def test_the_image_cache_stays_inside_the_memory_available(tmp_path, capsys):
     # room enough: what was asked, and nothing said
     assert TrainImages(ds, (240, 420), cache_mb=1000, available_mb=1e6)._capacity == len(ds)
     assert capsys.readouterr().err == ""
-    free = available_memory_mb()
-    assert free is None or free > 0
+    # MemAvailable (what a new allocation can have), not MemFree or MemTotal; None
+    # where the kernel does not say
+    import io
+
+    import perception.training.train_detector as td
+
+    meminfo = "MemTotal:       8000000 kB\nMemFree:         300000 kB\n" \
+              "MemAvailable:   2048000 kB\nBuffers:          10000 kB\n"
+    monkeypatch.setattr(td, "open", lambda path, *a, **k: io.StringIO(meminfo), raising=False)
+    assert available_memory_mb() == 2000.0
+    monkeypatch.setattr(td, "open", lambda path, *a, **k: io.StringIO("MemTotal: 8 kB\n"),
+                        raising=False)
+    assert available_memory_mb() is None
 
 
 def test_truth_confidences_and_pr_curves(tmp_path):
@@ -868,3 +883,4 @@ def test_truth_confidences_and_pr_curves(tmp_path):
     # it has no car, so pycocotools gives cars -1 throughout
     assert min(m["pr50"]["person"]) == pytest.approx(1.0)
     assert max(m["pr50"]["car"]) == -1
+

@@ -6,13 +6,20 @@ import pytest
 
 from flightsim import Setpoint, Simulation, VehicleConfig
 from flightsim.vehicle.control import esc_to_thrust
-from flightsim.vehicle.fdm import F450, FT_TO_M, GEAR_HEIGHT_M, LBF_TO_N
+from flightsim.vehicle.fdm import F450, FT_TO_M, GEAR_HEIGHT_M, LBF_TO_N, M_S_TO_FPS, SLUG_TO_KG
 from vantage_shared.frames import GRAVITY_M_S2
 
 
-def test_unit_constants_round_trip():
-    assert abs(1.0 / FT_TO_M * FT_TO_M - 1.0) < 1e-15
+def test_unit_constants_are_the_definitions_and_agree_with_jsbsim():
+    # the international foot and pound-force, exactly as defined (1959; g_n)
+    assert FT_TO_M == 0.3048
     assert LBF_TO_N == pytest.approx(0.45359237 * GRAVITY_M_S2, rel=1e-12)
+    assert M_S_TO_FPS == pytest.approx(1 / 0.3048, rel=1e-15)
+    # and JSBSim's own metres and kilograms, read beside its feet and slugs
+    fdm = F450(VehicleConfig())
+    assert fdm["position/h-sl-meters"] == pytest.approx(fdm["position/h-sl-ft"] * FT_TO_M,
+                                                        rel=1e-9)
+    assert fdm["inertia/mass-slugs"] * SLUG_TO_KG == pytest.approx(1.4, rel=1e-6)
 
 
 def test_starts_on_the_gear_at_home():

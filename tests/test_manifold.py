@@ -23,8 +23,10 @@ WALL = {"kind": "wall", "pos_ne_m": [-3.0, 0.0], "yaw_deg": 90.0, "height_m": 2.
 
 
 class SegmentationOracle(Detector):
-    """A test detector whose score is the target's visible share of its box: it
-    sees exactly what the renderer shows, so the manifold must mirror occlusion."""
+    """A test detector whose score is the target's visible share of its box (x
+    ``gain``, at most 0.98): it sees exactly what the renderer shows, so the
+    manifold must mirror occlusion. Beside each person it reports a decoy: a car
+    on the same box at 0.99, which a person target's confidence must never take."""
 
     classes = ("person", "car")
 
@@ -41,8 +43,8 @@ class SegmentationOracle(Detector):
                 out.append([])
                 continue
             area = (box[2] - box[0]) * (box[3] - box[1])
-            out.append([Detection("person", min(1.0, n / area * self.gain), box),
-                        Detection("car", 0.99, (0, 0, 5, 5))])
+            out.append([Detection("person", min(0.98, n / area * self.gain), box),
+                        Detection("car", 0.99, box)])
         return out
 
 
@@ -82,8 +84,9 @@ def test_build_mirrors_occlusion_resumes_and_plots(tmp_path, monkeypatch):
     # the person; from the north (bearing 0) the person is in full view
     south, north = conf[4], conf[0]
     assert north.min() > 0.5 and south.max() < north.min()
-    # the car detection never counts for a person target (class rule)
-    assert conf.max() <= 1.0
+    # the car decoy on the person's own box never counts for a person target (the
+    # class rule): every view is the person's score, at most 0.98
+    assert conf.max() == pytest.approx(0.98) and not np.any(conf > 0.985)
     # resume: the target file exists, nothing is re-rendered
     calls = []
     monkeypatch.setattr(World, "render", lambda *a, **k: calls.append(1))
@@ -195,19 +198,35 @@ def test_proposal_loss_is_mse_or_an_expectile_on_the_approach():
 
 
 def test_teleport_eval_static_never_succeeds_and_reports(tmp_path, monkeypatch):
-    from perception.evaluation.eval_teleport import TeleportEvalConfig, evaluate
+    from perception.evaluation.eval_teleport import (
+        TeleportEvalConfig,
+        confidence_at,
+        evaluate,
+    )
+    from perception.navigation.viewpoints import trajectory
 
     # a person fills about half its box: the oracle is unsure, the pipeline triggers
     world, oracle = oracle_world(monkeypatch, gain=1.0)
     cfg = TeleportEvalConfig(seeds=(0,), episodes=6, altitude_m=2.0, min_radius_m=5.0,
                              max_radius_m=15.0, policies={"static": None, "random": None})
     result = evaluate(cfg, tmp_path, progress=False, detector=oracle, command="test")
-    world.close()
     table = result["table"]
     assert table["static"]["episodes"] == 6 and table["static"]["success_rate"] == 0.0
     assert all(0 < s["initial"] < 0.9 for s in result["spawns"])
-    for e in result["episodes"]["random"]:
-        assert e["final"] >= e["initial"]  # points that did not improve are discarded
+    # each random episode ends with the best of the start and the five points of its
+    # own move, each rendered again here, named where it was seen
+    names = ("start", "a1", "a2", "a3", "a4", "end")
+    for s, e in zip(result["spawns"], result["episodes"]["random"], strict=True):
+        t = world.targets[s["target"]]
+        pts = trajectory(s["angle_rad"], s["radius_m"], e["rotation_rad"], e["translation_m"],
+                         min_radius_m=cfg.min_radius_m)
+        seen = [e["initial"]] + [confidence_at(world, t, oracle, a, r, cfg.altitude_m)[1]
+                                 for a, r in pts]
+        assert e["final"] == pytest.approx(max(seen)), (e, seen)
+        assert seen[names.index(e["best_at"])] == pytest.approx(e["final"]), (e, seen)
+    improved = [e["final"] > e["initial"] for e in result["episodes"]["random"]]
+    assert table["random"]["success_rate"] == pytest.approx(sum(improved) / len(improved))
+    world.close()
     md = (tmp_path / "teleport.md").read_text()
     assert "| static | 0 %" in md and "| random |" in md
     assert (tmp_path / "teleport_success_vs_initial.png").stat().st_size > 10_000
@@ -243,8 +262,11 @@ def test_teleport_oracle_keeps_the_best_move_of_its_grid(tmp_path, monkeypatch):
             each = [phase3(w, w.targets[s["target"]], oracle, s, r, t, cfg)[0] for r, t in moves]
             chosen = phase3(w, w.targets[s["target"]], oracle, s, e["rotation_rad"],
                             e["translation_m"], cfg)
-        assert e["final"] == pytest.approx(max(each)) and e["final"] >= e["initial"]
+        assert e["final"] == pytest.approx(max(each))
         assert (e["final"], e["path_m"]) == pytest.approx(chosen[::2])  # its own move's result
+    # the best of four moves beats the start somewhere (else the checks above are empty)
+    assert any(e["final"] > s["initial"] for s, e in
+               zip(result["spawns"], result["episodes"]["oracle"], strict=True)), result
     world.close()
 
 

@@ -77,14 +77,17 @@ def test_normalizer_round_trip_and_flip_symmetry():
 def test_trajectory_arc_then_radial_with_four_intermediate_points():
     pts = trajectory(0.0, 20.0, 0.5, -10.0)
     assert len(pts) == 5
-    arc, radial = 20.0 * 0.5, 10.0
     assert pts[-1] == pytest.approx((0.5, 10.0))
     # evenly spaced by flight distance: 4 m apart along a 20 m path
     assert pts[0] == pytest.approx((4.0 / 20.0, 20.0))
     assert pts[1] == pytest.approx((0.4, 20.0))  # still on the arc
     assert pts[2] == pytest.approx((0.5, 18.0))  # arc done (10 m), 2 m in
     assert pts[3] == pytest.approx((0.5, 14.0))
-    assert arc + radial == 20.0
+    # the same, measured along the points: the arc first at the start radius
+    # (radius x angle), then the radial leg; each leg is a fifth of the 10 + 10 m
+    legs = [r0 * abs(a1 - a0) + abs(r1 - r0)
+            for (a0, r0), (a1, r1) in zip([(0.0, 20.0), *pts], pts, strict=False)]
+    assert legs == pytest.approx([4.0] * 5)
     assert trajectory(1.0, 10.0, 0.0, 0.0) == [(1.0, 10.0)] * 5
     assert trajectory(0.0, 5.0, 0.0, -20.0)[-1][1] == 2.0  # clipped, never through the target
     assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
