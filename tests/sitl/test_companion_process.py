@@ -147,6 +147,7 @@ def test_demo_without_a_detector_says_which_command_makes_it(tmp_path):
 
 
 @pytest.mark.sitl
+@pytest.mark.timeout(600)  # two sims and a companion process, one after another
 def test_bench_e2e_measures_latency_rate_and_rss(tmp_path, tiny_models):
     from vantage.bench.bench_e2e import bench_e2e
 
@@ -160,7 +161,11 @@ def test_bench_e2e_measures_latency_rate_and_rss(tmp_path, tiny_models):
     # 30 fps of sim time, at speed factor 1): a frame counted twice would show here
     assert r["camera_hz"] <= 30.0 * 1.1
     assert 0 < r["frame_to_setpoint_ms_p50"] <= r["frame_to_setpoint_ms_p95"] < 2000
-    assert r["peak_rss_mb"] > 50
+    # the memory is vantage companion's own (its detector and the shipped proposed
+    # network loaded, or the random baseline without one), read from /proc
+    shipped_nav = os.path.exists(os.path.join(REPO, "models", "nav_proposed.pt"))
+    assert r["companion_policy"] == ("proposed" if shipped_nav else "random")
+    assert r["peak_rss_mb"] >= r["companion_rss_mb"] > 50
 
 
 def test_bench_e2e_without_a_detector_is_one_line(tmp_path):

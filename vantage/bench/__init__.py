@@ -17,14 +17,14 @@ import json
 BENCHES: dict[str, tuple[str, str]] = {
     "sim": ("FDM + controller real-time factor vs bare JSBSim",
             "vantage.bench.bench_sim:bench_sim"),
-    "detector": ("shipped detector: fps, latency, mAP, ECE",
+    "detector": ("shipped detector: throughput (fps), latency, mAP, ECE",
                  "vantage.bench.bench_detector:bench_detector"),
     "camera": ("world render fps, SITL + 30 Hz camera real-time factor, frame latency",
                "vantage.bench.bench_camera:bench_camera"),
     "nav": ("navigation network latency (p50/p95), manifold build viewpoints/s",
             "vantage.bench.bench_nav:bench_nav"),
     "e2e": ("companion vs vantage sim --world train: frame-to-setpoint latency, detector "
-            "rate, peak RSS", "vantage.bench.bench_e2e:bench_e2e"),
+            "rate, vantage companion's peak RSS", "vantage.bench.bench_e2e:bench_e2e"),
 }
 
 

@@ -1,10 +1,13 @@
 """``vantage bench detector``: speed and quality of the shipped detector.
 
-``fps`` and ``latency_ms`` (p50/p95) time ``detect()`` end to end (tensor
-conversion, network, NMS, calibration) on real 420×240 frames from the val
-worlds, on 2 CPU threads. ``map50``/``map`` and ``ece_*`` are recomputed on the
-val split when the dataset folder is present, else read from the checkpoint's
-metadata (measured when it was trained) and marked so. With the dataset there
+``fps`` is throughput: frames through ``detect()`` end to end (tensor
+conversion, network, NMS, calibration) per second over one timed run of
+``frames`` frames, one after another, on real 420×240 frames from the val
+worlds, on 2 CPU threads; ``latency_ms`` (p50/p95) is each call's own time in
+that run (slow frames count in ``fps`` in full; in a median latency they do
+not). ``map50``/``map`` and ``ece_*`` are recomputed on the val split when the
+dataset folder is present, else read from the checkpoint's metadata (measured
+when it was trained) and marked so. With the dataset there
 are also the per-class and per-world mAP@0.5 within 30 m (a val split holds few
 worlds, and one world's persons can move the whole figure) and the confident
 false positives: detections of nothing at a calibrated score of 0.5 or 0.9
@@ -41,16 +44,19 @@ def _held_out_ece(det, val, dets, scores, correct):
     return round(expected_calibration_error(held, correct), 4)
 
 
-def _latency_ms(det, images, frames: int) -> np.ndarray:
-    """``detect()``'s wall time per frame, after 10 frames of warm-up."""
+def _timed(det, images, frames: int) -> tuple[float, np.ndarray]:
+    """After 10 frames of warm-up, one run of ``frames`` ``detect()`` calls:
+    its throughput (frames per wall second over the whole run) and each call's
+    wall time (ms)."""
     for im in images[:10]:
         det.detect(im)
     lat = []
+    start = time.perf_counter()
     for k in range(frames):
         t0 = time.perf_counter()
         det.detect(images[k % len(images)])
         lat.append(time.perf_counter() - t0)
-    return np.asarray(lat) * 1000
+    return frames / (time.perf_counter() - start), np.asarray(lat) * 1000
 
 
 def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = None,
@@ -86,13 +92,13 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
     # speed has varied threefold between spells (README, Benchmarks)
     reference, n_ref = resnet18_reference(), min(10, frames)
     ref_ms = call_ms(reference, images[0], n_ref, warmup=2)
-    lat_ms = _latency_ms(det, images, frames)
+    fps, lat_ms = _timed(det, images, frames)
     ref_ms = np.concatenate([ref_ms, call_ms(reference, images[0], n_ref, warmup=0)])
     result = {
         "bench": "detector", "checkpoint": checkpoint,
         "checkpoint_bytes": Path(checkpoint).stat().st_size,
         "threads": torch.get_num_threads(), "frames": frames,
-        "fps": round(1000.0 / float(np.median(lat_ms)), 1),
+        "fps": round(fps, 1),
         "latency_ms": {"p50": round(float(np.percentile(lat_ms, 50)), 2),
                        "p95": round(float(np.percentile(lat_ms, 95)), 2)},
         "reference_resnet18_ms": {"p50": round(float(np.percentile(ref_ms, 50)), 2),
@@ -104,8 +110,8 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
     if det.backend != "torch":  # the same network in PyTorch, measured now beside it
         in_torch = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu",
                                   backend="torch")
-        torch_ms = _latency_ms(in_torch, images, frames)
-        result["torch_backend"] = {"fps": round(1000.0 / float(np.median(torch_ms)), 1),
+        torch_fps, torch_ms = _timed(in_torch, images, frames)
+        result["torch_backend"] = {"fps": round(torch_fps, 1),
                                    "latency_ms_p50": round(float(np.percentile(torch_ms, 50)), 2),
                                    "latency_ms_p95": round(float(np.percentile(torch_ms, 95)), 2)}
     if have_data:
@@ -151,8 +157,8 @@ def bench_detector(checkpoint: str = "models/ssd_vgg.pt", data: str | None = Non
         })
     if det.refine is not None:  # what the second stage adds: the first alone, measured now
         first = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu", refine=False)
-        first_ms = _latency_ms(first, images, frames)
-        result["first_stage"] = {"fps": round(1000.0 / float(np.median(first_ms)), 1),
+        first_fps, first_ms = _timed(first, images, frames)
+        result["first_stage"] = {"fps": round(first_fps, 1),
                                  "latency_ms_p50": round(float(np.percentile(first_ms, 50)), 2)}
         if have_data:
             first_raw = SSDVGGDetector(checkpoint=checkpoint, threads=2, device="cpu",

@@ -12,7 +12,14 @@ streamer sends at its own 25 Hz and logs which generation each setpoint carried.
 * ``detector_hz``: frames detected per wall second, beside ``camera_hz``, the
   frames the companion received per second (the detector cannot run faster
   than the camera: the ones it skipped are ``frames_skipped``);
-* the companion process's peak RSS.
+* ``peak_rss_mb``: the peak resident memory (``VmHWM``, from /proc) of the
+  process that flies, ``vantage companion`` itself, with its detector and
+  navigation network loaded (``companion_policy``: proposed, or random where
+  the models folder has no network), detecting on every frame in watch mode
+  against a second ``vantage sim --world`` (the vehicle on the ground) for as
+  long; ``companion_rss_mb`` is its ``VmRSS`` at the end. The loop above runs in
+  the bench's own process, whose memory is the detector's alone, so it is not
+  the figure.
 
 The detector runs on ``vantage companion``'s default threads (all cores but
 one): on the 2-core machine that shares its cores with the sim, 2 threads made
@@ -24,14 +31,17 @@ before taking the next frame, which capped its detector rate below the daemon's.
 from __future__ import annotations
 
 import os
-import resource
+import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from vantage_shared.net import local_port, wait_for_line
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -51,8 +61,86 @@ def _latencies(decided: list[tuple[float, int]], sends: list[tuple[int, float]])
     return out
 
 
+def _sim(world: str, api_target: int, video_port: int, gcs_target: int = 0) -> subprocess.Popen:
+    """``vantage sim --world`` at real time sending to ports already bound."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--speed-factor", "1",
+         "--api-port", "0", "--gcs-port", "0", "--api-target", str(api_target),
+         "--gcs-target", str(gcs_target), "--video-port", str(video_port)], cwd=REPO,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+def proc_memory_mb(pid: int) -> dict:
+    """``VmHWM`` (peak resident) and ``VmRSS`` of process ``pid``, in MB, from
+    ``/proc/PID/status`` (Linux)."""
+    out = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key in ("VmHWM", "VmRSS"):
+                out[key] = round(int(value.split()[0]) / 1024, 1)  # kB
+    return out
+
+
+def companion_memory(seconds: float, checkpoint: Path, world: str, threads: int,
+                     models: Path) -> dict:
+    """``vantage companion`` in watch mode (detector on every frame, the proposed
+    network loaded: the random baseline where ``models`` has none) against
+    ``vantage sim --world`` for ``seconds`` of detection; its memory then."""
+    from pymavlink import mavutil
+
+    from companion.model_files import NAV_FILES
+    from vantage.procs import COMPANION_PORTS
+
+    policy = "proposed" if (models / NAV_FILES["proposed"]).exists() else "random"
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                     source_component=190, dialect="common")
+    with tempfile.TemporaryDirectory(prefix="bench-e2e-") as out:
+        comp = subprocess.Popen(
+            [sys.executable, "-m", "vantage.cli", "companion", "--connect", "udpin:127.0.0.1:0",
+             "--video", "0", "--models", str(models), "--detector", "ssd-vgg",
+             "--detector-file", str(checkpoint), "--policy", policy, "--threads", str(threads),
+             "--out", out], cwd=REPO, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        sim = None
+        try:
+            ports, said = wait_for_line(comp, COMPANION_PORTS, 120.0,
+                                        "vantage companion's ports")
+            sim = _sim(world, int(ports[1]), int(ports[2]), local_port(gcs))
+            # its models are loaded once it names its detector, and frames flow once
+            # the vehicle is up; from then on it detects on every frame
+            loaded = r"^vantage companion: detector "
+            if not any(re.match(loaded, line) for line in said.splitlines()):
+                wait_for_line(comp, loaded, 120.0, "vantage companion's detector")
+            if gcs.wait_heartbeat(timeout=120) is None:
+                raise RuntimeError("vantage sim sent no heartbeat in 120 s")
+            time.sleep(seconds)
+            if comp.poll() is not None:
+                raise RuntimeError(f"vantage companion exited ({comp.returncode}) while "
+                                   f"watching: {comp.stdout.read()[-500:]}")
+            mem = proc_memory_mb(comp.pid)
+        finally:
+            _stop(comp)
+            if sim is not None:
+                _stop(sim)
+            gcs.close()
+    return {"peak_rss_mb": mem["VmHWM"], "companion_rss_mb": mem["VmRSS"],
+            "companion_policy": policy}
+
+
 def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str = "train",
-              label: str = "car", threads: int | None = None) -> dict:
+              label: str = "car", threads: int | None = None,
+              models: str | None = None) -> dict:
     from companion.geometry import SIZE_PRIOR_HEIGHT_M, localise
     from companion.model_files import DETECTOR_FILE, MAKE_DETECTOR
     from perception.detectors.registry import create
@@ -68,12 +156,9 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
     detector = create("ssd-vgg", checkpoint=str(ckpt), threads=threads)
     # the companion's sockets first, on ports the OS picks; the sim sends to them
     session = Session("udpin:127.0.0.1:0", 0)
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "vantage.cli", "sim", "--world", world, "--speed-factor", "1",
-         "--api-port", "0", "--gcs-port", "0", "--api-target", str(session.link.udp_port),
-         "--gcs-target", "0", "--video-port", str(session.video.port)], cwd=REPO,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    sim = None
     try:
+        sim = _sim(world, session.link.udp_port, session.video.port)
         veh = session.vehicle
         veh.wait_connected(120.0)
         veh.takeoff(8.0)
@@ -107,13 +192,10 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
         latencies = _latencies(decided, list(veh.streamer.sends))
     finally:
         session.close()
-        if sim.poll() is None:
-            os.killpg(sim.pid, signal.SIGTERM)
-            try:
-                sim.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(sim.pid, signal.SIGKILL)
-                sim.wait(5)
+        if sim is not None:
+            _stop(sim)
+    memory = companion_memory(seconds, ckpt.resolve(), world, threads,
+                              Path(models).resolve() if models else REPO / "models")
     lat = np.array(latencies) * 1000.0
     n = len(detect_s)
     return {"bench": "e2e", "world": world, "checkpoint": str(ckpt), "threads": threads,
@@ -123,4 +205,4 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
             "detect_ms_p50": round(float(np.median(detect_s)) * 1000, 1),
             "frame_to_setpoint_ms_p50": round(float(np.percentile(lat, 50)), 1),
             "frame_to_setpoint_ms_p95": round(float(np.percentile(lat, 95)), 1),
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+            **memory}
