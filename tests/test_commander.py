@@ -367,3 +367,31 @@ def test_battery_remaining_and_voltage_follow_the_energy_drawn():
     assert cmd.battery_voltage_v == pytest.approx(10.5 + 2.1 * 0.75)
     sim.energy_j = capacity_j * 2
     assert cmd.battery_remaining == 0.0 and cmd.battery_voltage_v == pytest.approx(10.5)
+
+
+def test_results_are_mavlinks_mav_result_numbers():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    for r in Result:
+        assert r.value == getattr(mavlink, f"MAV_RESULT_{r.name}"), r
+
+
+def test_orbit_yaw_behaviour_out_of_range_keeps_the_current_one():
+    sim, cmd = flying(4.0)
+    assert cmd.orbit_start((10.0, 0.0, -4.0), 5.0, 1.0, 4).ok
+    assert cmd.orbit.yaw_behaviour == 4
+    assert cmd.orbit_start(None, 5.0, 1.0, 5).ok  # 5 is no MAV_YAW_BEHAVIOUR of PX4's
+    assert cmd.orbit.yaw_behaviour == 4
+
+
+@pytest.mark.parametrize("speed, ok", [(0.1, True), (0.09, False), (12.0, True), (12.01, False),
+                                       (math.nan, False)])
+def test_change_speed_range(speed, ok):
+    sim, cmd = flying(3.0)
+    cmd.params.set("MPC_XY_VEL_MAX", 12.0)
+    v = cmd.change_speed(speed)
+    assert v.ok == ok
+    if ok:
+        assert cmd.cruise_override_m_s == speed
+    else:
+        assert "Speed change denied" in v.reason
