@@ -286,3 +286,27 @@ def test_a_network_says_when_it_learnt_another_detectors_manifold(tmp_path):
     assert other_detector(StaticPolicy(), "ssd-vgg", tmp_path / "retrained.pt") is None
     policy.manifold = {"command": "vantage manifold build", "detector_files": None}
     assert other_detector(policy, "ssd-vgg", tmp_path / "retrained.pt") is None
+
+
+def test_nearest_is_by_the_flown_path_arc_plus_radial_leg():
+    from perception.navigation.viewpoints import ViewpointGrid, flight_distance_m, labels
+
+    grid = ViewpointGrid(n_angles=20, n_radii=10, min_radius_m=5.0, max_radius_m=50.0)
+    step = 2 * math.pi / 20
+    conf = np.zeros((20, 10))
+    conf[1, 3] = 0.95   # one angle step clockwise, same radius (20 m): a 6.3 m arc
+    conf[19, 5] = 0.95  # one step the other way and 10 m out: 6.3 m + 10 m
+    lab = labels(conf, grid, threshold=0.9)
+    assert lab.rotation_rad[0, 3] == pytest.approx(step) and lab.translation_m[0, 3] == 0.0
+    assert flight_distance_m(20.0, -step, 10.0) == pytest.approx(20.0 * step + 10.0)
+    assert flight_distance_m(-20.0, step, -10.0) == pytest.approx(20.0 * step + 10.0)
+
+
+@pytest.mark.parametrize("bad", [dict(n_angles=1), dict(n_radii=0), dict(min_radius_m=0.0),
+                                 dict(min_radius_m=10.0, max_radius_m=9.0)])
+def test_a_grid_out_of_range_is_refused(bad):
+    from perception.navigation.viewpoints import ViewpointGrid
+
+    with pytest.raises(ValueError):
+        ViewpointGrid(**bad)
+    ViewpointGrid(n_angles=2, n_radii=1, min_radius_m=5.0, max_radius_m=5.0)  # the edges
