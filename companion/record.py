@@ -16,12 +16,17 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: samples the track plot keeps (the newest; 10 Hz wall: under 3 h): a daemon
+#: watching for days must not grow without bound
+PLOT_SAMPLES = 100_000
 
 
 def draw(image: np.ndarray, dets, label: str | None = None, highlight=None) -> np.ndarray:
@@ -50,8 +55,9 @@ class RunRecorder:
         self._csv = csv.writer(self._traj)
         self._csv.writerow(["time_s", "north_m", "east_m", "down_m", "yaw_rad", "mode",
                             "confidence"])
-        self.track: list[tuple[float, float, float, float]] = []  # t, n, e, conf
-        self.conf_series: list[tuple[float, float]] = []
+        # (t, n, e, confidence) and (t, confidence), the newest PLOT_SAMPLES
+        self.track: deque[tuple[float, float, float, float]] = deque(maxlen=PLOT_SAMPLES)
+        self.conf_series: deque[tuple[float, float]] = deque(maxlen=PLOT_SAMPLES)
         self._writer = None
         self.video_fps = video_fps
         self.video_path = self.folder / "camera.mp4"

@@ -5,7 +5,9 @@ hold, land), with every wait in the vehicle's *sim* time and a wall guard.
 Pilot override: once the companion has put the vehicle in OFFBOARD, a mode
 change it did not ask for (a ground station, an RC switch, a failsafe) stops
 the streamer at once, is logged, and makes every later action raise
-:class:`PilotOverride` — the companion yields and commands nothing more.
+:class:`PilotOverride` — the companion yields and commands nothing more,
+until its owner hands the vehicle back with :meth:`Vehicle.clear_override`
+(the daemon, once the pilot has moved the vehicle somewhere new).
 """
 
 from __future__ import annotations
@@ -262,6 +264,8 @@ class Vehicle:
         self._owns_offboard = False
         self._expected_modes: set[str] = set()
         self.override: str | None = None
+        #: where the vehicle was (NED, m) when the override was seen
+        self.override_pos_ned_m: tuple[float, float, float] | None = None
         self.crash: str | None = None
         self._crash_text_id = 0
         self._long_texts = StatustextAssembler()
@@ -339,8 +343,18 @@ class Vehicle:
             self._owns_offboard = False
             self.streamer.stop()  # first: once override is visible, nothing streams
             self.override = f"vehicle left OFFBOARD for {new}, not by the companion"
+            self.override_pos_ned_m = self.tm.pos_ned_m
             log.warning("pilot override: %s; companion stopped commanding", self.override)
-            self._event("pilot_override", mode=new)
+            self._event("pilot_override", mode=new, time_s=self.tm.time_us / 1e6)
+
+    def clear_override(self) -> str | None:
+        """Forget a pilot override, so that actions command the vehicle again; the
+        caller decides when the pilot has handed it back. Returns what the override
+        was (None if there was none)."""
+        was, self.override = self.override, None
+        if was is not None:
+            log.info("override cleared: %s", was)
+        return was
 
     # ------------------------------------------------------------ waits
 

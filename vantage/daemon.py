@@ -6,10 +6,15 @@
         [--mission mission/examples/demo.yaml] [--label car] [--policy proposed] [--out DIR]
 
 With ``--mission`` it flies that mission. Without, it watches: it detects on the
-camera frames and, whenever the vehicle is in the air in Hold and the target's
-confidence has stayed below ``p_thres`` for ``--trigger-frames`` frames, it runs
-active perception once (Phases 1-3) and leaves the vehicle holding at the best
-end point (up to ``--max-runs``).
+camera frames and, whenever the vehicle is holding in the air (Hold, hardly
+moving) and the target's confidence has stayed below ``p_thres`` for
+``--trigger-frames`` frames, it runs active perception once (Phases 1-3) and
+leaves the vehicle holding (in OFFBOARD) at the end point, up to ``--max-runs``
+runs. One run per place: after a run, and after a pilot override (the pilot
+taking the vehicle back, during a run or after it), it triggers again only once
+the vehicle holds at least ``--rearm-m`` from where that run ended or the pilot
+took over. A run that fails (a command refused, no frame in time) is logged,
+the vehicle is left in Hold, and the daemon watches on.
 
 SIGTERM / SIGINT: stop streaming cleanly and leave the vehicle in Hold. Link loss
 (no vehicle heartbeat for ``--link-loss-s``): logged, and the link is reopened
@@ -47,7 +52,8 @@ class Session:
                  max_speed_m_s: float = 4.0, link_loss_s: float = 3.0):
         self.link = Link(connect, signing_key=signing_key).start()
         self.vehicle = Vehicle(self.link, max_speed_m_s=max_speed_m_s)
-        self.video = VideoInput(port=video_port, history=self.vehicle.history).start()
+        self.video = VideoInput(port=video_port, history=self.vehicle.history,
+                                clock_us=lambda: self.vehicle.tm.time_us).start()
         self.link_loss_s = link_loss_s
         self.link_lost = False
         self._stop = threading.Event()
@@ -93,20 +99,48 @@ def next_frame_after(time_us: int, detect_hz: float | None) -> int:
     return time_us + max(0, round(1e6 / detect_hz) - 1)
 
 
+#: the vehicle "holds" (may trigger a run) below this ground speed, m/s
+HOLDING_SPEED_M_S = 0.5
+
+
+def _holding(veh) -> bool:
+    tm = veh.tm
+    return tm.landed_state == "IN_AIR" and tm.mode == "HOLD" \
+        and math.hypot(tm.vel_ned_m_s[0], tm.vel_ned_m_s[1]) < HOLDING_SPEED_M_S
+
+
 def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRecorder | None,
           stop: threading.Event, trigger_frames: int = 5, max_runs: int = 1,
-          detect_hz: float | None = None) -> list:
+          detect_hz: float | None = None, rearm_m: float = 5.0) -> list:
     """The daemon without a mission: trigger active perception on an unsure target.
 
     Detects on every camera frame, or at most ``detect_hz`` times a second of
     sim time (the frames between are skipped: a slower companion computer, or a
-    CPU kept for other work); ``trigger_frames`` detections in a row must be unsure."""
+    CPU kept for other work); ``trigger_frames`` detections in a row, with the
+    vehicle holding, must be unsure. After each run (whatever its outcome, a
+    failed one included) and each pilot override it stands by until the vehicle
+    holds ``rearm_m`` or more from where it was then. Returns the results of the
+    runs that did not fail (the camera images of the last one's views only); a
+    crash ends the watch."""
+    if not (math.isfinite(rearm_m) and rearm_m >= 0):
+        raise ValueError(f"rearm_m must be >= 0, got {rearm_m}")
     veh, video = session.vehicle, session.video
     next_frame_after(0, detect_hz)  # a bad rate fails here, before any frame
+    event = recorder.event if recorder else (lambda kind, data: None)
     results = []
+    runs = 0
     low = 0
     after = -1
-    while not stop.is_set() and len(results) < max_runs:
+    stand_by_at = None  # where the last run ended / the pilot took over; None: armed
+    while not stop.is_set() and runs < max_runs:
+        if veh.override is not None:
+            # the pilot has the vehicle (the streamer stopped when the mode changed):
+            # the companion yields until the pilot has moved it somewhere new
+            stand_by_at = veh.override_pos_ned_m or veh.tm.pos_ned_m
+            log.warning("standing by after the override (%s): watching again once the "
+                        "vehicle holds %.1f m or more from here", veh.override, rearm_m)
+            event("standing_by", {"reason": "override", "time_s": veh.tm.time_us / 1e6})
+            veh.clear_override()
         try:
             pf = video.wait_frame(after, 1.0)
         except CompanionError:
@@ -114,22 +148,41 @@ def watch(session: Session, detector, policy, cfg: ActiveConfig, recorder: RunRe
         after = next_frame_after(pf.time_us, detect_hz)
         dets = detector.detect(pf.frame.image)
         conf = max((d.score for d in dets if d.label == cfg.label), default=None)
-        airborne = veh.tm.landed_state == "IN_AIR" and veh.tm.mode == "HOLD"
-        low = low + 1 if (airborne and conf is not None and conf < cfg.p_thres) else 0
+        holding = _holding(veh)
+        if holding and stand_by_at is not None and veh.distance_to(stand_by_at) >= rearm_m:
+            stand_by_at = None
+            log.warning("vehicle holding somewhere new: watching again")
+        armed = holding and stand_by_at is None
+        low = low + 1 if (armed and conf is not None and conf < cfg.p_thres) else 0
         if low < trigger_frames:
             continue
         low = 0
+        runs += 1
         log.warning("target %s unsure (%.2f < %.2f): active perception", cfg.label, conf,
                     cfg.p_thres)
         ap = ActivePerception(veh, video, detector, policy, cfg,
                               on_event=recorder.event if recorder else None,
                               on_frame=(lambda p, d, c: recorder.frame(p, d, c))
                               if recorder else None)
-        res = ap.run()
+        try:
+            res = ap.run()
+        except CompanionError as err:
+            log.warning("active perception failed: %s: %s; leaving the vehicle in Hold, "
+                        "watching on", type(err).__name__, err)
+            event("run_failed", {"error": f"{type(err).__name__}: {err}",
+                                 "time_s": veh.tm.time_us / 1e6})
+            print(json.dumps({"outcome": "failed", "message": str(err)}), flush=True)
+            veh.stop()
+            stand_by_at = veh.tm.pos_ned_m
+            continue
+        if results:  # only the last run's views are drawn at exit: a long watch
+            for view in results[-1].views:  # keeps no camera image of the others
+                view.image = None
         results.append(res)
         print(json.dumps(res.summary()), flush=True)
-        if res.outcome in ("override", "crash"):
+        if res.outcome == "crash":
             break
+        stand_by_at = veh.tm.pos_ned_m
     return results
 
 
@@ -180,6 +233,10 @@ def setup(parser: argparse.ArgumentParser):
     parser.add_argument("--max-runs", type=int, default=1,
                         help="without --mission: active-perception runs before it exits "
                              "(default 1)")
+    parser.add_argument("--rearm-m", type=float, default=5.0,
+                        help="without --mission: after a run or a pilot override, trigger "
+                             "again only once the vehicle holds this far (m) from where it "
+                             "was then (default 5)")
     return run_cli
 
 
@@ -227,6 +284,7 @@ def serve(args, mission=None) -> int:
     stop = threading.Event()
     session = Session(args.connect, args.video, key, max_speed_m_s=args.speed)
     session.vehicle.on_event = recorder.event
+    session.video.on_event = recorder.event
     print(f"vantage companion: {args.connect}, video udp {session.video.port}, detector "
           f"{detector.name}{f' ({source})' if source else ''}, run folder {folder}", flush=True)
 
@@ -261,7 +319,8 @@ def serve(args, mission=None) -> int:
         else:
             cfg = ActiveConfig(label=args.label, p_thres=args.threshold)
             results = watch(session, detector, policy_for(args.policy), cfg, recorder, stop,
-                            args.trigger_frames, args.max_runs, args.detect_hz)
+                            args.trigger_frames, args.max_runs, args.detect_hz,
+                            args.rearm_m)
     except KeyboardInterrupt:
         log.warning("stopping: leaving the vehicle in Hold")
         print("vantage companion: stopping, vehicle left in Hold", flush=True)
@@ -287,6 +346,9 @@ def run_cli(args) -> int:
         raise UserError(f"--detect-hz must be > 0, got {hz}")
     if getattr(args, "trigger_frames", 1) < 1:
         raise UserError(f"--trigger-frames must be >= 1, got {args.trigger_frames}")
+    rearm = getattr(args, "rearm_m", 0.0)
+    if not (math.isfinite(rearm) and rearm >= 0):
+        raise UserError(f"--rearm-m must be >= 0, got {rearm}")
     mission = None
     if args.mission is not None:
         from mission.schema import load_mission
