@@ -25,6 +25,9 @@ BENCHES: dict[str, tuple[str, str]] = {
             "vantage.bench.bench_nav:bench_nav"),
     "e2e": ("companion vs vantage sim --world train: frame-to-setpoint latency, detector "
             "rate, peak RSS", "vantage.bench.bench_e2e:bench_e2e"),
+    "soak": ("the companion daemon watching for 120 sim minutes: 10 % MAVLink loss, camera "
+             "stalls, pilot overrides; its RSS growth and threads",
+             "vantage.bench.bench_soak:bench_soak"),
 }
 
 
@@ -127,6 +130,8 @@ HEADLINES = {
             "manifold_viewpoints_per_s", "manifold_76x65_projected_s"],
     "e2e": ["frame_to_setpoint_ms_p50", "frame_to_setpoint_ms_p95", "detector_hz",
             "peak_rss_mb"],
+    "soak": ["sim_minutes", "runs", "overrides_sent", "stalls_made", "rss.growth_pct",
+             "threads.max", "daemon_alive"],
 }
 
 
