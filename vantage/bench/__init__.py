@@ -2,7 +2,8 @@
 
 With ``--json`` the last line of output is one JSON object. Every benchmark
 lives in this package, one module each; this table names them. ``vantage bench all`` runs
-every one in turn (each with its defaults) and writes ``bench/results.json``
+every one but the endurance runs (``soak``) in turn, each with its defaults,
+and writes ``bench/results.json``
 and ``bench/results.md``; a bench that fails is reported with its error, never
 dropped, and makes the exit status 1.
 """
@@ -25,12 +26,16 @@ BENCHES: dict[str, tuple[str, str]] = {
             "vantage.bench.bench_nav:bench_nav"),
     "e2e": ("companion vs vantage sim --world train: frame-to-setpoint latency, detector "
             "rate, vantage companion's peak RSS", "vantage.bench.bench_e2e:bench_e2e"),
+    "soak": ("the companion daemon watching for 120 sim minutes: 10 % MAVLink loss, camera "
+             "stalls, pilot overrides; its RSS growth and threads",
+             "vantage.bench.bench_soak:bench_soak"),
 }
 
 
 def setup(parser: argparse.ArgumentParser):
     parser.add_argument("name", choices=sorted(BENCHES) + ["all"],
-                        help="which benchmark; all: every one, into bench/results.{json,md}")
+                        help="which benchmark; all: every one but the soak (a 12-minute "
+                             "endurance run, on its own), into bench/results.{json,md}")
     parser.add_argument("--json", action="store_true", help="print one JSON object, last line")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds to fly")
     parser.add_argument("--repeats", type=int, default=None, help="best of N runs")
@@ -87,6 +92,10 @@ def _run_isolated(name: str) -> dict:
     return json.loads(lines[-1])
 
 
+#: benches ``all`` leaves out: endurance runs of many minutes, run on their own
+ENDURANCE = ("soak",)
+
+
 def run_all(names=None, out_dir: str = "bench", progress=print, isolate: bool = True) -> dict:
     """Every bench with its defaults, each in its own process unless ``isolate``
     is False; returns (and writes) the combined results."""
@@ -99,7 +108,7 @@ def run_all(names=None, out_dir: str = "bench", progress=print, isolate: bool = 
     from vantage_shared.artifacts import write_text_atomic
 
     results = {}
-    for name in names or BENCHES:
+    for name in names or [n for n in BENCHES if n not in ENDURANCE]:
         progress(f"bench {name} ...")
         t0 = time.perf_counter()
         try:
@@ -127,6 +136,8 @@ HEADLINES = {
             "manifold_viewpoints_per_s", "manifold_76x65_projected_s"],
     "e2e": ["frame_to_setpoint_ms_p50", "frame_to_setpoint_ms_p95", "detector_hz",
             "peak_rss_mb"],
+    "soak": ["sim_minutes", "runs", "overrides_sent", "stalls_made", "rss.growth_pct",
+             "threads.max", "daemon_alive"],
 }
 
 
