@@ -19,21 +19,15 @@ from companion.frame_input import VideoInput
 from companion.link import Link
 from companion.vehicle import Vehicle
 from perception.detectors.registry import Detection, Detector
+from vantage.bench.bench_soak import CAR_NE  # noqa: F401 (the tests read it here)
+from vantage.bench.bench_soak import WORLD as SOAK_WORLD
 from vantage.bench.lossy_proxy import LossyProxy  # noqa: F401 (re-exported for the tests)
 from vantage.procs import SIM_PORTS
 from vantage_shared.net import wait_for_line
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-CAR_NE = (25.0, 0.0)
-WORLD = {
-    "name": "tiny", "extent_m": 80, "spawn_radius_m": 20,
-    "ground": {"base": "grass", "texture_size": 512, "parking_lot": False},
-    "sun": {"azimuth_deg": [200, 200], "elevation_deg": [45, 45]},
-    "population": {k: 0 for k in ("cars", "persons", "trees", "hedges", "walls", "buildings",
-                                  "distractors")},
-    "objects": [{"kind": "car", "style": "saloon", "pos_ne_m": list(CAR_NE), "yaw_deg": 90.0,
-                 "color": [0.8, 0.1, 0.1]}],
-}
+# one red car on grass at CAR_NE and nothing else: the soak bench's world
+WORLD = {**SOAK_WORLD, "name": "tiny"}
 
 
 class RedCarDetector(Detector):

@@ -45,6 +45,7 @@ import yaml
 
 from vantage.bench.ground_station import BenchError, GroundStation
 from vantage.bench.lossy_proxy import LossyProxy
+from vantage.procs import COMPANION_PORTS
 
 REPO = Path(__file__).resolve().parents[2]
 CAR_NE = (25.0, 0.0)
@@ -67,8 +68,7 @@ GCS_STREAMS_HZ = {"LOCAL_POSITION_NED": 5.0, "EXTENDED_SYS_STATE": 2.0, "ATTITUD
 
 
 #: the daemon's first line: its MAVLink and video ports, bound before its models load
-_COMPANION_PORTS = re.compile(r"^vantage companion: mavlink .*\(udp port (\d+)\), video udp (\d+)",
-                              re.M)
+_COMPANION_PORTS = re.compile(COMPANION_PORTS, re.M)
 
 
 def _read_status(pid: int) -> tuple[int, int] | None:
