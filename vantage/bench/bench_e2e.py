@@ -30,9 +30,7 @@ the daemon does, so its detector rate is the daemon's.
 
 from __future__ import annotations
 
-import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -41,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vantage.procs import stop
 from vantage_shared.net import local_port, wait_for_line
 
 REPO = Path(__file__).resolve().parents[2]
@@ -68,16 +67,6 @@ def _sim(world: str, api_target: int, video_port: int, gcs_target: int = 0) -> s
          "--api-port", "0", "--gcs-port", "0", "--api-target", str(api_target),
          "--gcs-target", str(gcs_target), "--video-port", str(video_port)], cwd=REPO,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
 
 
 def proc_memory_mb(pid: int) -> dict:
@@ -130,9 +119,9 @@ def companion_memory(seconds: float, checkpoint: Path, world: str, threads: int,
                                    f"watching: {comp.stdout.read()[-500:]}")
             mem = proc_memory_mb(comp.pid)
         finally:
-            _stop(comp)
+            stop(comp)
             if sim is not None:
-                _stop(sim)
+                stop(sim)
             gcs.close()
     return {"peak_rss_mb": mem["VmHWM"], "companion_rss_mb": mem["VmRSS"],
             "companion_policy": policy}
@@ -193,7 +182,7 @@ def bench_e2e(seconds: float = 20.0, checkpoint: str | None = None, world: str =
     finally:
         session.close()
         if sim is not None:
-            _stop(sim)
+            stop(sim)
     memory = companion_memory(seconds, ckpt.resolve(), world, threads,
                               Path(models).resolve() if models else REPO / "models")
     lat = np.array(latencies) * 1000.0
